@@ -1,0 +1,37 @@
+# AvatarDynamizer toolkit: `make demo` and `make test` set everything up first.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.setup-done
+EXTRAS  ?= dev,smplx,diffusion
+export OMP_NUM_THREADS ?= 2
+
+.PHONY: setup test test-all demo bench lint clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[$(EXTRAS)]'
+	$(BIN)/python -m dynahuman_tools.body.warmup
+	touch $(STAMP)
+
+test: setup
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-all: setup
+	$(BIN)/python -m pytest -q
+
+demo: setup
+	$(BIN)/dyna demo --out demo_out
+
+bench: setup
+	$(BIN)/python bench/run_all.py
+
+lint: setup
+	$(BIN)/ruff check dynahuman_tools avatardyn_models cli tests bench
+
+clean:
+	rm -rf $(VENV) demo_out bench/results

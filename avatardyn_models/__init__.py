@@ -1,0 +1,1 @@
+"""Everything learned or rendered as Gaussians: renderer, GGD, DTG, dynamize, metrics."""
