@@ -148,7 +148,7 @@ class Camera:
         return self.center, d / np.linalg.norm(d, axis=1, keepdims=True)
 
     # ---- images ------------------------------------------------------------------
-    def undistorted(self) -> "Camera":
+    def undistorted(self) -> Camera:
         """This camera with zero distortion (same K), the target of `undistort_image`."""
         return replace(self, dist=np.zeros(0))
 
@@ -161,7 +161,7 @@ class Camera:
         )
         return cv2.remap(image, m1, m2, interpolation, borderMode=cv2.BORDER_CONSTANT)
 
-    def resized(self, width: int, height: int) -> "Camera":
+    def resized(self, width: int, height: int) -> Camera:
         """The camera of the same view resampled to `width` × `height` pixels.
 
         With pixel centres at integers, a pixel coordinate u maps to
@@ -176,7 +176,7 @@ class Camera:
         K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
         return replace(self, K=K, width=int(width), height=int(height))
 
-    def scaled(self, factor: float) -> "Camera":
+    def scaled(self, factor: float) -> Camera:
         """`resized` by a uniform factor (rounded to whole pixels)."""
         return self.resized(round(self.width * factor), round(self.height * factor))
 
@@ -193,7 +193,7 @@ class Camera:
         }
 
     @classmethod
-    def from_dict(cls, name: str, d: dict) -> "Camera":
+    def from_dict(cls, name: str, d: dict) -> Camera:
         return cls(
             name=name,
             K=np.asarray(d["K"], dtype=np.float64),
@@ -204,9 +204,9 @@ class Camera:
             height=int(d["height"]),
         )
 
-    def allclose(self, other: "Camera", atol: float = 1e-9) -> bool:
+    def allclose(self, other: Camera, atol: float = 1e-9) -> bool:
         """True when every parameter matches `other` within `atol` (distortion zero-padded)."""
-        pad = lambda d: np.concatenate([d, np.zeros(8 - d.size)])  # noqa: E731
+        pad = lambda d: np.concatenate([d, np.zeros(8 - d.size)])
         return (
             self.name == other.name
             and self.width == other.width
