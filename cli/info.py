@@ -1,0 +1,89 @@
+"""`dyna info`: what a dataset holds — cameras, frames, source, stages, disk usage."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.filesize import decimal
+from rich.table import Table
+
+from dynahuman_tools.dataset import Dataset
+
+
+def register(app: typer.Typer) -> None:
+    app.command("info")(info)
+
+
+def info(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder (written by `dyna ingest`).")],
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object instead of tables.")
+    ] = False,
+) -> None:
+    """Show a dataset's cameras, frames, source, stages and disk usage.
+
+    Example: dyna info data/demo --json
+    """
+    summary = Dataset.open(dataset).describe()
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2))
+    else:
+        _print_summary(summary, Console())
+
+
+def _print_summary(s: dict, console: Console) -> None:
+    frames = s["frames"]
+    span = f"{frames['first']}..{frames['last']}" + ("" if frames["contiguous"] else " (with gaps)")
+    overview = Table.grid(padding=(0, 2))
+    for key, value in [
+        ("dataset", s["root"]),
+        ("subject", s["subject"]),
+        ("frames", f"{frames['count']}  ({span})"),
+        ("fps", f"{s['fps']:g}"),
+        ("up axis", s["up_axis"]),
+        ("source", ", ".join(f"{k}={v}" for k, v in s["source"].items()) or "-"),
+        ("created", f"{s['created']} with toolkit {s['tool_version']}"),
+    ]:
+        overview.add_row(f"[bold]{key}[/]", str(value))
+    console.print(overview)
+
+    cameras = Table(title=f"cameras ({len(s['cameras'])})", title_justify="left")
+    for column in ("name", "resolution", "fx", "fy", "cx", "cy", "distortion"):
+        cameras.add_column(column, justify="left" if column == "name" else "right")
+    for c in s["cameras"]:
+        cameras.add_row(
+            c["name"],
+            f"{c['width']}x{c['height']}",
+            f"{c['fx']:.1f}",
+            f"{c['fy']:.1f}",
+            f"{c['cx']:.1f}",
+            f"{c['cy']:.1f}",
+            "yes" if c["distortion"] else "no",
+        )
+    console.print(cameras)
+
+    stages = Table(title="stages", title_justify="left")
+    for column in ("stage", "status", "units done", "failed", "finished", "folder"):
+        stages.add_column(column)
+    for st in s["stages"]:
+        total = "?" if st["units_total"] is None else st["units_total"]
+        stages.add_row(
+            st["name"],
+            st["status"],
+            f"{st['units_done']}/{total}",
+            str(st["failed"] or ""),
+            st["finished"] or "",
+            "yes" if st["folder"] else "no",
+        )
+    console.print(stages if s["stages"] else "[dim]no stages run yet[/]")
+
+    usage = Table(title=f"disk usage ({decimal(s['disk_total'])})", title_justify="left")
+    usage.add_column("folder")
+    usage.add_column("size", justify="right")
+    for folder, size in s["disk_usage"].items():
+        usage.add_row("(top-level files)" if folder == "." else folder + "/", decimal(size))
+    console.print(usage)

@@ -1,0 +1,186 @@
+"""`run_stage`: compute a stage's units with resumability, failure records and progress.
+
+Contract with the unit function `fn(unit) -> dict | None`: it computes one unit, writes
+its outputs itself, atomically, into the stage folder, and returns optional small info
+(e.g. residuals) that the runner stores in the manifest. Only the calling process
+writes the manifest. Because a unit is recorded after its files are complete, a crash
+at any moment leaves every recorded unit intact; a unit finished on disk but not yet
+recorded is recomputed on the next run, which `fn` must tolerate (idempotent).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.text import Text
+
+from dynahuman_tools.dataset import Dataset
+from dynahuman_tools.errors import DynaError
+from dynahuman_tools.io import remove_stray_temps
+from dynahuman_tools.run.executor import Executor, make_executor
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class StageReport:
+    """What one `run_stage` call did.
+
+    Attributes:
+        done: units computed in this run.
+        skipped: units already finished by an earlier run.
+        failed: unit → error message.
+        seconds: wall time of the call.
+        stage: the stage name.
+        note: why earlier finished units were recomputed (parameters changed), if they were.
+    """
+
+    done: int
+    skipped: int
+    failed: dict[str, str] = field(default_factory=dict)
+    seconds: float = 0.0
+    stage: str = ""
+    note: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def run_stage(
+    dataset: Dataset,
+    stage: str,
+    units: list[str],
+    fn: Callable[[str], dict | None],
+    *,
+    params: dict,
+    executor: Executor | None = None,
+    workers: int = 1,
+    description: str | None = None,
+    progress: bool = True,
+    keep_units: bool = False,
+    summary: dict | None = None,
+    output_dirs: list[Path] | None = None,
+) -> StageReport:
+    """Run `fn` over the `units` of `stage` not yet done, recording each as it finishes.
+
+    `fn` must be picklable when run on worker processes (a top-level function or a
+    functools.partial of one). Without `executor`, a `LocalExecutor(workers)` is used
+    and closed. A unit that raises is recorded as failed and the others continue; the
+    stage ends "done" (with `summary`) or "failed". Ctrl-C records the finished units,
+    marks the stage "interrupted" and re-raises KeyboardInterrupt. `keep_units`: keep
+    earlier finished units even though `params` changed (see `Dataset.begin_stage`).
+    `output_dirs`: the folders the units write (default: the stage folder); temp files a
+    killed run left there are removed first.
+    """
+    start = time.perf_counter()
+    if len(set(units)) != len(units):
+        raise ValueError(f"stage '{stage}': unit names are not unique")
+    for folder in output_dirs or [dataset.stage_dir(stage)]:
+        if Path(folder).is_dir():
+            remove_stray_temps(folder)
+    note = dataset.begin_stage(stage, params, units_total=len(units), keep_units=keep_units)
+    finished = dataset.units_done(stage)
+    todo = [u for u in units if u not in finished]
+    failed: dict[str, str] = {}
+    own_executor = executor is None
+    executor = make_executor("local", workers=workers) if own_executor else executor
+    results = executor.map_unordered(fn, todo)
+    try:
+        with _progress_bar(
+            description or stage, len(units), len(units) - len(todo), progress
+        ) as advance:
+            for unit, result in results:
+                error = _record(dataset, stage, unit, result)
+                if error is not None:
+                    failed[unit] = error
+                advance()
+    except BaseException:
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()  # stop submitting; a pool kills the workers still computing
+        dataset.interrupt_stage(stage)
+        raise
+    finally:
+        if own_executor:
+            executor.close()
+    if failed:
+        first = next(iter(failed))
+        dataset.fail_stage(
+            stage,
+            f"{len(failed)} of {len(todo)} units failed; first: {first}: {failed[first]}",
+            failed,
+        )
+    else:
+        dataset.finish_stage(stage, summary)
+    return StageReport(
+        done=len(todo) - len(failed),
+        skipped=len(units) - len(todo),
+        failed=failed,
+        seconds=time.perf_counter() - start,
+        stage=stage,
+        note=note,
+    )
+
+
+def _record(dataset: Dataset, stage: str, unit: str, result: object) -> str | None:
+    """Mark `unit` done with its info; return an error message instead if it failed."""
+    if isinstance(result, BaseException):
+        log.debug(
+            "stage %s unit %s failed:\n%s", stage, unit, "".join(traceback.format_exception(result))
+        )
+        return (
+            str(result) if isinstance(result, DynaError) else f"{type(result).__name__}: {result}"
+        )
+    if result is not None and not isinstance(result, dict):
+        return f"the unit function returned a {type(result).__name__}, expected a dict or None"
+    try:
+        dataset.mark_units_done(stage, [unit], {unit: result} if result else None)
+    except TypeError as e:  # info that cannot be stored as JSON
+        return f"unit info cannot be recorded: {e}"
+    return None
+
+
+class _RateColumn(ProgressColumn):
+    def render(self, task: Task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text("– units/s" if speed is None else f"{speed:.2f} units/s")
+
+
+@contextlib.contextmanager
+def _progress_bar(
+    description: str, total: int, completed: int, enabled: bool
+) -> Iterator[Callable[[], None]]:
+    """A rich bar (done/total, rate, elapsed, ETA) on stderr, shown only on a terminal."""
+    console = Console(stderr=True)
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        _RateColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        console=console,
+        disable=not (enabled and console.is_terminal),
+    )
+    with bar:
+        task = bar.add_task(description, total=total, completed=completed)
+        yield lambda: bar.advance(task)
