@@ -16,9 +16,9 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path, PurePosixPath
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pycolmap
 
 from dynahuman_tools.calib._files import atomic_paths
 from dynahuman_tools.calib.validate import check_representable, validate_cameras
@@ -26,12 +26,17 @@ from dynahuman_tools.camera import Camera
 from dynahuman_tools.errors import CalibrationError
 from dynahuman_tools.io import TEMP_PREFIX
 
+if TYPE_CHECKING:
+    import pycolmap  # imported lazily inside functions: it costs ~0.7 s per process
+
 _MODEL_FILES = ("cameras", "images", "points3D", "rigs", "frames")
 _SUPPORTED = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
 
 
 def read_colmap(model_dir: str | Path) -> dict[str, Camera]:
     """Read a COLMAP sparse model folder (`cameras`, `images` `.txt` or `.bin`)."""
+    import pycolmap
+
     model_dir = Path(model_dir)
     try:
         rec = pycolmap.Reconstruction(str(model_dir))
@@ -105,6 +110,8 @@ def write_colmap(
     encoding (`.bin` when writing text and vice versa) are removed so readers cannot pick
     up a stale model. All files are renamed into place together.
     """
+    import pycolmap
+
     model_dir = Path(model_dir)
     validate_cameras(cameras, model_dir)
     check_representable(cameras, model_dir, fmt="COLMAP", dist_terms=8)
@@ -127,6 +134,8 @@ def write_colmap(
 
 
 def _colmap_camera(camera_id: int, cam: Camera) -> pycolmap.Camera:
+    import pycolmap
+
     d = np.concatenate([cam.dist, np.zeros(8 - cam.dist.size)])
     cx, cy = cam.cx + 0.5, cam.cy + 0.5
     if not cam.has_distortion:
