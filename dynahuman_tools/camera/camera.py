@@ -92,7 +92,7 @@ class Camera:
     # ---- points ------------------------------------------------------------------
     def to_camera(self, points: np.ndarray) -> np.ndarray:
         """[N, 3] world points → [N, 3] camera-frame points."""
-        return np.asarray(points, dtype=np.float64) @ self.R.T + self.t
+        return _rigid(np.asarray(points, dtype=np.float64), self.R, self.t)
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """[N, 3] world points → [N, 2] distorted pixel coordinates.
@@ -140,7 +140,7 @@ class Camera:
         ones = np.ones((len(und), 1))
         rays = np.linalg.solve(self.K, np.concatenate([und, ones], axis=1).T).T
         pc = rays * np.asarray(depth, dtype=np.float64).reshape(-1, 1)
-        return (pc - self.t) @ self.R
+        return _rigid(pc - self.t, self.R.T, np.zeros(3))
 
     def rays(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """[N, 2] pixels → (origin [3], unit directions [N, 3]) in world coordinates."""
@@ -216,6 +216,16 @@ class Camera:
             and np.allclose(self.R, other.R, atol=atol, rtol=0)
             and np.allclose(self.t, other.t, atol=atol, rtol=0)
         )
+
+
+def _rigid(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """[N, 3] → [N, 3] `points @ R.T + t`, written out per component.
+
+    An [N, 3] @ [3, 3] product goes through BLAS gemm, which is 10× slower than this for
+    tall-skinny inputs with some OpenBLAS kernels.
+    """
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    return np.stack([R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)], axis=1)
 
 
 def look_at(

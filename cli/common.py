@@ -1,0 +1,37 @@
+"""Parsing and reporting shared by the `dyna` commands."""
+
+from __future__ import annotations
+
+import typer
+from rich.console import Console
+
+
+def parse_frames(spec: str | None, available: list[int]) -> list[int] | None:
+    """`None` → all; `a:b[:s]` → the available frames in that range; `3,7,9` → those frames.
+
+    Raises a usage error naming frames that the dataset does not have.
+    """
+    if spec is None:
+        return None
+    if ":" in spec:
+        parts = [int(p) if p else None for p in spec.split(":")]
+        start, stop, step = (parts + [None, None])[:3]
+        chosen = [f for f in available if (start is None or f >= start) and (stop is None or f < stop)]
+        return chosen[:: step or 1]
+    wanted = [int(p) for p in spec.split(",") if p.strip()]
+    missing = sorted(set(wanted) - set(available))
+    if missing:
+        raise typer.BadParameter(f"frames {missing} are not in the dataset ({available[0]}..{available[-1]})")
+    return wanted
+
+
+def report_stage(console: Console, name: str, report) -> None:
+    """One line per stage run; failed units listed with their reasons; exit 1 if any failed."""
+    console.print(
+        f"{name}: {report.done} done, {report.skipped} already finished, "
+        f"{len(report.failed)} failed in {report.seconds:.1f} s"
+    )
+    for unit, reason in sorted(report.failed.items()):
+        console.print(f"  [red]{unit}[/]: {reason}")
+    if report.failed:
+        raise typer.Exit(1)
