@@ -13,11 +13,12 @@ from typing import Callable
 
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.ingest import ingest
+from dynahuman_tools.recon.stage import reconstruct
+from dynahuman_tools.synth import preset as synth_preset
 from dynahuman_tools.synth import synthesize
 
 # The pipeline after ingest, in order; each entry moves to `_built_steps` when it lands.
 NOT_BUILT_YET = [
-    "reconstruct",
     "markers",
     "track",
     "deform",
@@ -50,7 +51,9 @@ def run_demo(out: str | Path, *, preset: str = "demo", seed: int = 0, workers: i
     out = Path(out)
     capture, dataset = out / "capture", out / "dataset"
     report = DemoReport(out=out, dataset=dataset)
-    _timed(report, "synth", lambda: synthesize(capture, preset=preset, seed=seed, preview=True))
+    config = synth_preset(preset, seed=seed, preview=True)
+    _timed(report, "synth", lambda: synthesize(capture, config, progress=True))
     _timed(report, "ingest", lambda: ingest(capture, dataset, format="easymocap", workers=workers))
-    Dataset.open(dataset)
+    ds = Dataset.open(dataset)
+    _timed(report, "reconstruct", lambda: reconstruct(ds, workers=workers))
     return report

@@ -1,0 +1,57 @@
+"""Point colours from the least oblique view that sees each point."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from dynahuman_tools.camera import Camera
+from dynahuman_tools.imaging import sample_bilinear
+from dynahuman_tools.raster import rasterize
+
+
+def visibility(
+    points: np.ndarray, mesh: trimesh.Trimesh, cameras: list[Camera], tolerance: float = 0.01
+) -> np.ndarray:
+    """[C, N] bool: point n is in view c's image and not hidden behind the mesh.
+
+    The mesh is rasterized with each camera's pinhole part; a point is visible when its
+    depth is within `tolerance` meters of the z-buffer at its undistorted pixel.
+    """
+    pinholes = [c.undistorted() for c in cameras]
+    frags = rasterize(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces), pinholes)
+    vis = np.zeros((len(cameras), len(points)), dtype=bool)
+    for k, cam in enumerate(pinholes):
+        uv = np.rint(cam.project(points)).astype(np.int64)
+        depth = cam.depth(points)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height) & (depth > 0)
+        zbuf = np.full(len(points), np.inf, dtype=np.float32)
+        zbuf[ok] = frags.depth[k, uv[ok, 1], uv[ok, 0]]
+        vis[k] = ok & (depth <= zbuf + tolerance)
+    return vis
+
+
+def least_oblique_colors(
+    points: np.ndarray,
+    normals: np.ndarray,
+    visible: np.ndarray,
+    cameras: list[Camera],
+    images: list[np.ndarray],
+) -> np.ndarray:
+    """[N, 3] uint8 colours, each sampled (bilinear) in the visible view facing it most directly.
+
+    Points no view sees get grey (128).
+    """
+    cos = np.full(visible.shape, -np.inf, dtype=np.float32)
+    for k, cam in enumerate(cameras):
+        to_cam = cam.center[None] - points
+        to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+        cos[k] = np.where(visible[k], np.einsum("nd,nd->n", normals, to_cam), -np.inf)
+    best = cos.argmax(axis=0)
+    colors = np.full((len(points), 3), 128, dtype=np.uint8)
+    for k, (cam, image) in enumerate(zip(cameras, images)):
+        sel = (best == k) & np.isfinite(cos[k])
+        if not sel.any():
+            continue
+        colors[sel] = sample_bilinear(image, cam.project(points[sel]))
+    return colors
