@@ -3,7 +3,7 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.setup-done
-EXTRAS  ?= dev,smplx,diffusion
+EXTRAS  ?= dev,smplx,diffusion,markers
 export OMP_NUM_THREADS ?= 2
 
 .PHONY: setup test test-all demo bench lint clean
@@ -15,6 +15,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e '.[$(EXTRAS)]'
+	# mediapipe's declared dependencies pull jax and the non-headless OpenCV; its pose
+	# model runs offline with the [markers] extra's small set instead.
+	$(BIN)/pip install --quiet --no-deps mediapipe==0.10.14
 	$(BIN)/python -m dynahuman_tools.body.warmup
 	touch $(STAMP)
 
