@@ -51,3 +51,26 @@ def smplx_test_model_dir(tmp_path_factory):
     folder = tmp_path_factory.mktemp("smplx_model")
     np.savez(folder / "SMPLX_NEUTRAL.npz", **random_smplx_arrays())
     return folder
+
+
+@pytest.fixture(scope="session")
+def synth_test_capture(tmp_path_factory):
+    """A `dyna synth --preset test` capture (EasyMocap layout + gt/), made once per session.
+
+    Tests must not modify it: copy it first when a test needs to change files.
+    """
+    from dynahuman_tools.synth import preset, synthesize
+
+    out = tmp_path_factory.mktemp("synth_test") / "capture"
+    synthesize(out, preset("test"))
+    return out
+
+
+@pytest.fixture(scope="session")
+def synth_test_dataset(synth_test_capture, tmp_path_factory):
+    """`synth_test_capture` ingested into a dataset (read-only for tests, like the capture)."""
+    from dynahuman_tools.ingest import ingest
+
+    root = tmp_path_factory.mktemp("synth_test_ds") / "dataset"
+    ingest(synth_test_capture, root, format="easymocap")
+    return root

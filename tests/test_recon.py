@@ -1,5 +1,7 @@
 """Visual hull reconstruction on analytic shapes with known surfaces."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -105,3 +107,29 @@ def test_kernel_matches_numpy_reference():
         fast = visual_hull_sdf(points, cams, sdfs, misses)
         slow = visual_hull_sdf_reference(points, cams, sdfs, misses)
         np.testing.assert_allclose(fast, slow, atol=1e-5)
+
+
+def test_stage_on_synthetic_capture(synth_test_dataset, tmp_path):
+    import shutil
+
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.recon.ply import read_point_cloud
+    from dynahuman_tools.recon.stage import cloud_path, reconstruct
+
+    root = tmp_path / "ds"
+    shutil.copytree(synth_test_dataset, root)
+    ds = Dataset.open(root)
+    report = reconstruct(ds, ReconConfig(points=4000), frames=ds.frames[:2], progress=False)
+    assert report.done == 2 and not report.failed
+    again = reconstruct(Dataset.open(root), ReconConfig(points=4000), frames=ds.frames[:2], progress=False)
+    assert again.done == 0 and again.skipped == 2
+    cloud = read_point_cloud(cloud_path(ds, ds.frames[0]))
+    assert len(cloud.points) == 4000
+    gt_mesh = Path(ds.source["path"]) / "gt" / "meshes" / f"{ds.frames[0]:06d}.ply"
+    surface, _ = trimesh.sample.sample_surface_even(trimesh.load(gt_mesh, process=False), 100_000, seed=0)
+    dist, _ = cKDTree(surface).query(cloud.points)
+    # 4 views at 128² carve a coarse hull: the bound is loose but catches a wrong frame
+    assert np.median(dist) < 0.03

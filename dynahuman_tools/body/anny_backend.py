@@ -32,6 +32,11 @@ from .model import BodyModel, BodyOutput, topology_id
 
 def build_anny():
     """Anny's default full-body model in float32 (the first call builds its cache, ~5 min)."""
+    import warp
+
+    # Anny initialises warp on import; without this every `dyna` command starts with its
+    # multi-line device banner.
+    warp.config.log_level = 40
     import anny
 
     return anny.Anny().float()
