@@ -29,6 +29,8 @@ COMMAND_MODULES = [
     "cli.synth",
     "cli.ingest",
     "cli.info",
+    "cli.reconstruct",
+    "cli.markers",
     "cli.demo",
 ]
 
