@@ -133,3 +133,24 @@ def test_stage_on_synthetic_capture(synth_test_dataset, tmp_path):
     dist, _ = cKDTree(surface).query(cloud.points)
     # 4 views at 128² carve a coarse hull: the bound is loose but catches a wrong frame
     assert np.median(dist) < 0.03
+
+
+def test_offset_masks_of_one_camera_are_flagged(synth_test_dataset, tmp_path):
+    import shutil
+
+    import cv2
+
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.recon.stage import reconstruct
+
+    root = tmp_path / "ds"
+    shutil.copytree(synth_test_dataset, root)
+    ds = Dataset.open(root)
+    bad = ds.camera_names[1]
+    for frame in ds.frames[:2]:
+        path = ds.mask_path(bad, frame)
+        mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        cv2.imwrite(str(path), np.roll(mask, 12, axis=1))
+    reconstruct(ds, ReconConfig(points=2000), frames=ds.frames[:2], progress=False)
+    summary = Dataset.open(root).stage("recon")["summary"]
+    assert len(summary["warnings"]) == 1 and f"'{bad}'" in summary["warnings"][0]

@@ -7,19 +7,22 @@ import trimesh
 
 from dynahuman_tools.camera import Camera
 from dynahuman_tools.imaging import sample_bilinear
-from dynahuman_tools.raster import rasterize
+from dynahuman_tools.raster import Fragments, rasterize
 
 
-def visibility(
-    points: np.ndarray, mesh: trimesh.Trimesh, cameras: list[Camera], tolerance: float = 0.01
-) -> np.ndarray:
+def rasterize_mesh(mesh: trimesh.Trimesh, cameras: list[Camera]) -> Fragments:
+    """The mesh seen by each camera's pinhole part (the rasterizer ignores distortion)."""
+    pinholes = [c.undistorted() for c in cameras]
+    return rasterize(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces), pinholes)
+
+
+def visibility(points: np.ndarray, frags: Fragments, cameras: list[Camera], tolerance: float = 0.01) -> np.ndarray:
     """[C, N] bool: point n is in view c's image and not hidden behind the mesh.
 
-    The mesh is rasterized with each camera's pinhole part; a point is visible when its
-    depth is within `tolerance` meters of the z-buffer at its undistorted pixel.
+    `frags` is `rasterize_mesh` of the surface; a point is visible when its depth is
+    within `tolerance` meters of the z-buffer at its undistorted pixel.
     """
     pinholes = [c.undistorted() for c in cameras]
-    frags = rasterize(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces), pinholes)
     vis = np.zeros((len(cameras), len(points)), dtype=bool)
     for k, cam in enumerate(pinholes):
         uv = np.rint(cam.project(points)).astype(np.int64)
@@ -29,6 +32,20 @@ def visibility(
         zbuf[ok] = frags.depth[k, uv[ok, 1], uv[ok, 0]]
         vis[k] = ok & (depth <= zbuf + tolerance)
     return vis
+
+
+def silhouette_agreement(frags: Fragments, masks: list[np.ndarray]) -> np.ndarray:
+    """[C] intersection-over-union of each view's mask with the hull's rasterized silhouette.
+
+    A view far below the others has a mask that disagrees with the rest (offset masks,
+    bad calibration); with distortion the comparison is approximate near the border.
+    """
+    ious = []
+    for k, mask in enumerate(masks):
+        hull = frags.tri_id[k, : mask.shape[0], : mask.shape[1]] >= 0
+        union = np.logical_or(hull, mask).sum()
+        ious.append(np.logical_and(hull, mask).sum() / max(union, 1))
+    return np.asarray(ious)
 
 
 def least_oblique_colors(

@@ -9,7 +9,12 @@ import trimesh
 
 from dynahuman_tools.camera import Camera
 from dynahuman_tools.errors import StageError
-from dynahuman_tools.recon.colors import least_oblique_colors, visibility
+from dynahuman_tools.recon.colors import (
+    least_oblique_colors,
+    rasterize_mesh,
+    silhouette_agreement,
+    visibility,
+)
 from dynahuman_tools.recon.hull import capture_bounds, carve, silhouette_sdf
 from dynahuman_tools.recon.surface import PointCloud, extract_surface, sample_points
 
@@ -78,12 +83,15 @@ def reconstruct_frame(
     grid = carve(cams, sdfs, lo, hi, config.voxel, config.max_misses)
     mesh = extract_surface(grid)
     points, normals = sample_points(mesh, config.points, seed=config.seed)
-    visible = visibility(points, mesh, cams)
+    frags = rasterize_mesh(mesh, cams)
+    visible = visibility(points, frags, cams)
     colors = least_oblique_colors(points, normals, visible, cams, [images[k] for k in keep])
+    agreement = silhouette_agreement(frags, [masks[k] for k in keep])
     info = {
         "views_used": len(keep),
         "views_dropped": {cameras[k].name: why for k, why in dropped.items()},
         "points": int(len(points)),
         "unseen_points": int((~visible.any(axis=0)).sum()),
+        "mask_iou": {cam.name: round(float(iou), 4) for cam, iou in zip(cams, agreement)},
     }
     return PointCloud(points, normals, colors), mesh, info

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from dynahuman_tools.recon.ply import write_point_cloud
 from dynahuman_tools.run import StageReport, run_stage
 
 STAGE = "recon"
+log = logging.getLogger(__name__)
 
 
 def cloud_path(dataset: Dataset, frame: int) -> Path:
@@ -56,6 +58,32 @@ def reconstruct_unit(root: str, config: dict, unit: str) -> dict:
     return info
 
 
+def mask_agreement_summary(dataset: Dataset, margin: float = 0.1) -> dict:
+    """Per-camera median mask/hull IoU over the frames, and warnings for outlier cameras.
+
+    A camera whose masks agree with the hull clearly less than the others' typical value
+    has offset masks or a bad calibration; it is named so the user can check it.
+    """
+    infos = (dataset.stage(STAGE) or {}).get("unit_info", {})
+    per_camera: dict[str, list[float]] = {}
+    for info in infos.values():
+        for cam, iou in info.get("mask_iou", {}).items():
+            per_camera.setdefault(cam, []).append(iou)
+    medians = {cam: float(np.median(v)) for cam, v in per_camera.items()}
+    if not medians:
+        return {}
+    typical = float(np.median(list(medians.values())))
+    warnings = [
+        f"camera '{cam}': its masks overlap the hull only {iou:.0%} (typical {typical:.0%}); "
+        "check its masks and calibration, or pass --max-misses 1"
+        for cam, iou in sorted(medians.items())
+        if iou < typical - margin
+    ]
+    for w in warnings:
+        log.warning(w)
+    return {"mask_iou_median": medians, "warnings": warnings}
+
+
 def reconstruct(
     dataset: Dataset,
     config: ReconConfig = ReconConfig(),
@@ -80,4 +108,5 @@ def reconstruct(
         workers=workers,
         description="reconstruct",
         progress=progress,
+        finalize=mask_agreement_summary,
     )

@@ -78,6 +78,7 @@ def run_stage(
     keep_units: bool = False,
     summary: dict | None = None,
     output_dirs: list[Path] | None = None,
+    finalize: Callable[[Dataset], dict | None] | None = None,
 ) -> StageReport:
     """Run `fn` over the `units` of `stage` not yet done, recording each as it finishes.
 
@@ -88,7 +89,9 @@ def run_stage(
     marks the stage "interrupted" and re-raises KeyboardInterrupt. `keep_units`: keep
     earlier finished units even though `params` changed (see `Dataset.begin_stage`).
     `output_dirs`: the folders the units write (default: the stage folder); temp files a
-    killed run left there are removed first.
+    killed run left there are removed first. `finalize(dataset)`: runs once every unit is
+    done (e.g. to combine per-unit files or check them across units); what it returns is
+    added to the summary, and an exception from it fails the stage.
     """
     start = time.perf_counter()
     if len(set(units)) != len(units):
@@ -129,7 +132,12 @@ def run_stage(
             failed,
         )
     else:
-        dataset.finish_stage(stage, summary)
+        try:
+            extra = finalize(dataset) if finalize is not None else None
+        except Exception as e:
+            dataset.fail_stage(stage, f"finalize: {e}", {})
+            raise
+        dataset.finish_stage(stage, {**(summary or {}), **(extra or {})} or None)
     return StageReport(
         done=len(todo) - len(failed),
         skipped=len(units) - len(todo),
