@@ -146,7 +146,7 @@ def test_background_and_chroma_masks(tmp_path):
     cap = render_capture()
     # The renderer's background is the frame without the person: it is the clean plate.
     plates = tmp_path / "plates"
-    for k, cam in enumerate(cap.cameras):
+    for cam in cap.cameras:
         plate = cap.images[cam][0].copy()
         plate[cap.masks[cam][0]] = cap.images[cam][2][cap.masks[cam][0]]
         cv2.imwrite(str(plates.mkdir(exist_ok=True) or plates / f"{cam}.png"), plate[:, :, ::-1])

@@ -5,9 +5,9 @@ silhouette signed distance over the views), extracts its surface with marching c
 samples oriented points on it and colours them from the least oblique visible view.
 """
 
+from dynahuman_tools.recon.frame import ReconConfig, reconstruct_frame
 from dynahuman_tools.recon.hull import HullGrid, capture_bounds, silhouette_sdf, visual_hull_sdf
 from dynahuman_tools.recon.surface import PointCloud, extract_surface, sample_points
-from dynahuman_tools.recon.frame import reconstruct_frame, ReconConfig
 
 __all__ = [
     "HullGrid",

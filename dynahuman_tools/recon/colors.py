@@ -10,13 +10,25 @@ from dynahuman_tools.imaging import sample_bilinear
 from dynahuman_tools.raster import Fragments, rasterize
 
 
-def rasterize_mesh(mesh: trimesh.Trimesh, cameras: list[Camera]) -> Fragments:
-    """The mesh seen by each camera's pinhole part (the rasterizer ignores distortion)."""
-    pinholes = [c.undistorted() for c in cameras]
-    return rasterize(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces), pinholes)
+def rasterize_mesh(mesh: trimesh.Trimesh, cameras: list[Camera]) -> list[Fragments]:
+    """The mesh seen by each camera's pinhole part (the rasterizer ignores distortion).
+
+    Returns one single-view `Fragments` per camera; cameras of equal size are rasterized
+    together (the rasterizer batches views of one size).
+    """
+    vertices, faces = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces)
+    out: list[Fragments | None] = [None] * len(cameras)
+    for size in {(c.width, c.height) for c in cameras}:
+        index = [k for k, c in enumerate(cameras) if (c.width, c.height) == size]
+        frags = rasterize(vertices, faces, [cameras[k].undistorted() for k in index])
+        for b, k in enumerate(index):
+            out[k] = Fragments(frags.tri_id[b : b + 1], frags.bary[b : b + 1], frags.depth[b : b + 1])
+    return out
 
 
-def visibility(points: np.ndarray, frags: Fragments, cameras: list[Camera], tolerance: float = 0.01) -> np.ndarray:
+def visibility(
+    points: np.ndarray, frags: list[Fragments], cameras: list[Camera], tolerance: float = 0.01
+) -> np.ndarray:
     """[C, N] bool: point n is in view c's image and not hidden behind the mesh.
 
     `frags` is `rasterize_mesh` of the surface; a point is visible when its depth is
@@ -29,12 +41,12 @@ def visibility(points: np.ndarray, frags: Fragments, cameras: list[Camera], tole
         depth = cam.depth(points)
         ok = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height) & (depth > 0)
         zbuf = np.full(len(points), np.inf, dtype=np.float32)
-        zbuf[ok] = frags.depth[k, uv[ok, 1], uv[ok, 0]]
+        zbuf[ok] = frags[k].depth[0, uv[ok, 1], uv[ok, 0]]
         vis[k] = ok & (depth <= zbuf + tolerance)
     return vis
 
 
-def silhouette_agreement(frags: Fragments, masks: list[np.ndarray]) -> np.ndarray:
+def silhouette_agreement(frags: list[Fragments], masks: list[np.ndarray]) -> np.ndarray:
     """[C] intersection-over-union of each view's mask with the hull's rasterized silhouette.
 
     A view far below the others has a mask that disagrees with the rest (offset masks,
@@ -42,7 +54,7 @@ def silhouette_agreement(frags: Fragments, masks: list[np.ndarray]) -> np.ndarra
     """
     ious = []
     for k, mask in enumerate(masks):
-        hull = frags.tri_id[k, : mask.shape[0], : mask.shape[1]] >= 0
+        hull = frags[k].tri_id[0] >= 0
         union = np.logical_or(hull, mask).sum()
         ious.append(np.logical_and(hull, mask).sum() / max(union, 1))
     return np.asarray(ious)
