@@ -154,3 +154,16 @@ def test_offset_masks_of_one_camera_are_flagged(synth_test_dataset, tmp_path):
     reconstruct(ds, ReconConfig(points=2000), frames=ds.frames[:2], progress=False)
     summary = Dataset.open(root).stage("recon")["summary"]
     assert len(summary["warnings"]) == 1 and f"'{bad}'" in summary["warnings"][0]
+
+
+def test_poisson_mesh_of_sphere_points_is_watertight_and_on_the_sphere():
+    from dynahuman_tools.recon.stage import poisson_mesh
+
+    rng = np.random.default_rng(0)
+    normals = rng.normal(size=(8000, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    mesh = poisson_mesh((normals * RADIUS).astype(np.float32), normals.astype(np.float32), depth=6)
+    assert mesh.is_watertight
+    r = np.linalg.norm(mesh.vertices, axis=1)
+    assert np.abs(r - RADIUS).max() < 0.01
+    assert mesh.volume > 0
