@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 
 def parse_frames(spec: str | None, available: list[int]) -> list[int] | None:
@@ -32,6 +33,6 @@ def report_stage(console: Console, name: str, report) -> None:
         f"{len(report.failed)} failed in {report.seconds:.1f} s"
     )
     for unit, reason in sorted(report.failed.items()):
-        console.print(f"  [red]{unit}[/]: {reason}")
+        console.print(f"  [red]{escape(unit)}[/]: {escape(reason)}", emoji=False)
     if report.failed:
         raise typer.Exit(1)

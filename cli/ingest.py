@@ -20,7 +20,7 @@ def ingest(
         "annots.npy, a COLMAP model, ...).")] = None,
     frames: Annotated[str | None, typer.Option(
         help="Frame range START:STOP[:STEP] over the frame numbers in the file names, "
-        "e.g. 0:100:2 (default all).")] = None,
+        "e.g. 0:300:2 (default all).")] = None,
     cameras: Annotated[str | None, typer.Option(help="Comma-separated cameras (default all).")] = None,
     allow_missing: Annotated[bool, typer.Option(
         "--allow-missing", help="Keep the frames all cameras share instead of failing on gaps.")] = False,

@@ -11,6 +11,7 @@ import sys
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
 from dynahuman_tools.errors import DynaError
 
@@ -31,6 +32,10 @@ COMMAND_MODULES = [
     "cli.info",
     "cli.reconstruct",
     "cli.markers",
+    "cli.track",
+    "cli.deform",
+    "cli.export_mesh",
+    "cli.embed_textures",
     "cli.demo",
 ]
 
@@ -43,7 +48,9 @@ def main() -> None:
     try:
         app(standalone_mode=False)
     except DynaError as e:
-        Console(stderr=True).print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        # The message is plain text: no rich markup or :emoji: codes inside it.
+        message = Text("error: ", style="bold red") + Text(str(e))
+        Console(stderr=True).print(message, highlight=False, soft_wrap=True)
         sys.exit(2)
     except (typer.Exit, SystemExit) as e:
         sys.exit(getattr(e, "exit_code", getattr(e, "code", 0)))

@@ -16,7 +16,7 @@ def reconstruct(
     max_misses: int = typer.Option(0, help="Views allowed to reject a point (bad masks)."),
     points: int = typer.Option(60000, help="Points sampled per frame."),
     mesh: bool = typer.Option(False, "--mesh", help="Also write a screened-Poisson mesh to recon/mesh/."),
-    frames: str = typer.Option(None, help="Frames to process, e.g. 0:100:2 or 3,7,9 (default all)."),
+    frames: str = typer.Option(None, help="Frames to process, e.g. 0:300:2 or 3,7,9 (default all)."),
     workers: int = typer.Option(1, help="Worker processes."),
 ) -> None:
     """Carve a visual hull per frame and write oriented, coloured points to recon/.

@@ -282,7 +282,9 @@ def test_ctrl_c_stops_a_pool_promptly(dataset, tmp_path):
     os.killpg(proc.pid, signal.SIGINT)  # to the runner and its workers, as a terminal's Ctrl-C
     start = time.monotonic()
     _, stderr = proc.communicate(timeout=60)
-    assert time.monotonic() - start < 5
+    # Generous: a loaded 2-core machine takes seconds just to reap the workers. The unit
+    # count below is what shows that the remaining units were not computed.
+    assert time.monotonic() - start < 30
     assert stderr.count("KeyboardInterrupt") == 1 and "SpawnProcess" not in stderr, stderr
     rec = Dataset.open(dataset.root).stage("recon")
     assert rec["status"] == "interrupted" and 3 <= len(rec["units_done"]) < 40

@@ -62,11 +62,11 @@ def parse_frame_range(spec: str | range | slice | None) -> slice | None:
         values = [int(p) if p.strip() else None for p in parts]
     except ValueError:
         raise IngestError(
-            f"frame range {spec!r} is not START:STOP[:STEP]", fix="e.g. --frames 0:100:2 or --frames 10:"
+            f"frame range {spec!r} is not START:STOP[:STEP]", fix="e.g. --frames 0:300:2 or --frames 10:"
         ) from None
     start, stop, step = (values + [None])[:3]
     if (step is not None and step <= 0) or (start is not None and start < 0):
-        raise IngestError(f"frame range {spec!r} needs START ≥ 0 and STEP > 0", fix="e.g. --frames 0:100:2")
+        raise IngestError(f"frame range {spec!r} needs START ≥ 0 and STEP > 0", fix="e.g. --frames 0:300:2")
     return slice(start, stop, step)
 
 
