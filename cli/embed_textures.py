@@ -1,0 +1,66 @@
+"""`dyna embed-textures`: photos + posed body → an EXR texture video in textures/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from cli.common import parse_frames, report_stage
+
+
+def embed_textures(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder (made by `dyna ingest`).")],
+    resolution: Annotated[int, typer.Option(min=8, max=4096, help="Texture size R (R×R texels).")] = 256,
+    views: Annotated[int, typer.Option(min=1, help="Cameras per frame, an evenly spread subset.")] = 32,
+    body_source: Annotated[str, typer.Option(
+        help="Posed body: auto (deform if present, else track) | track | deform | gt "
+        "(a `dyna synth` capture's exact GT, to judge textures without tracking errors).")] = "auto",
+    gt_path: Annotated[Path | None, typer.Option(
+        help="The synthetic capture's gt/ folder for --body-source gt (default: the ingest "
+        "source's gt/).")] = None,
+    identity_frame: Annotated[int | None, typer.Option(
+        help="Frame whose texture becomes textures/identity.exr (default: the first frame; "
+        "the A-pose has no photos).")] = None,
+    compression: Annotated[str, typer.Option(help="EXR compression: zip (lossless) | dwab (lossy, ~half the size).")] = "zip",
+    damping: Annotated[float, typer.Option(min=1e-6, help="λ pulling the solve toward the splat.")] = 0.15,
+    iterations: Annotated[int, typer.Option(min=0, help="Conjugate-gradient steps from the splat.")] = 4,
+    edge_px: Annotated[float, typer.Option(min=0, help="Pixels near a silhouette/occlusion edge "
+                                           "are down-weighted over this distance.")] = 3.0,
+    frames: Annotated[str | None, typer.Option(help="Frames, e.g. 10:40:2 or 3,7,9 (default all).")] = None,
+    workers: Annotated[int, typer.Option(help="Worker processes (one frame each).")] = 1,
+    preview: Annotated[bool, typer.Option("--preview", help="Also write textures/preview.png "
+                                          "(strip over time) and textures/preview.mp4.")] = False,
+) -> None:
+    """Solve each frame's texture from the photos and write textures/%06d.exr + index.json.
+
+    Example:  dyna embed-textures data/subject01 --resolution 256 --views 16 --preview
+    """
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.texture.embed import SolveConfig
+    from dynahuman_tools.texture.stage import EmbedConfig, run_embed_textures
+    from dynahuman_tools.texture.views import SampleWeights
+
+    ds = Dataset.open(dataset)
+    config = EmbedConfig(
+        resolution=resolution, views=views, body_source=body_source,
+        gt_path=None if gt_path is None else str(gt_path), compression=compression,
+        identity_frame=identity_frame,
+        solve=SolveConfig(damping=damping, iterations=iterations,
+                          weights=SampleWeights(edge_px=edge_px)),
+    )
+    result = run_embed_textures(ds, config, frames=parse_frames(frames, ds.frames),
+                                workers=workers, preview=preview)
+    console = Console()
+    console.print(f"textures: {len(result.frames)} frames at {resolution}² → {result.folder}")
+    if result.identity is not None:
+        console.print(f"  identity texture: {result.identity}")
+    for path in result.preview:
+        console.print(f"  preview: {path}")
+    report_stage(console, "embed-textures", result.report)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("embed-textures")(embed_textures)
