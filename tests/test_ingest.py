@@ -430,3 +430,12 @@ def test_dyna_ingest_subprocess_reports_errors_in_one_line(tmp_path):
     ok = run(tmp_path / "src", tmp_path / "ds", "--format", "easymocap")
     assert ok.returncode == 0, ok.stderr
     assert read_cameras_json(tmp_path / "ds" / "cameras.json")["cam0"].width == 64
+
+
+def test_jpeg_sources_are_copied_not_reencoded(synth_test_capture, synth_test_dataset):
+    from dynahuman_tools.dataset import Dataset
+
+    ds = Dataset.open(synth_test_dataset)
+    cam, frame = ds.camera_names[0], ds.frames[0]
+    source = synth_test_capture / "images" / cam / f"{frame:06d}.jpg"
+    assert ds.image_path(cam, frame).read_bytes() == source.read_bytes()

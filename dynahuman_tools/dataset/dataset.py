@@ -30,7 +30,7 @@ from dynahuman_tools.camera import Camera
 from dynahuman_tools.dataset import images
 from dynahuman_tools.dataset import manifest as mf
 from dynahuman_tools.errors import CalibrationError, DatasetError
-from dynahuman_tools.io import TEMP_PREFIX, write_text
+from dynahuman_tools.io import TEMP_PREFIX, write_bytes, write_text
 
 MANIFEST = "dataset.json"
 CAMERAS = "cameras.json"
@@ -303,12 +303,25 @@ class Dataset:
         return mask
 
     def write_image(
-        self, camera: str, frame: int, rgb: np.ndarray, quality: int = 95, ext: str = ".jpg"
+        self,
+        camera: str,
+        frame: int,
+        rgb: np.ndarray,
+        quality: int = 95,
+        ext: str = ".jpg",
+        encoded: bytes | None = None,
     ) -> Path:
-        """Atomically write an [H, W, 3] uint8 RGB image; remove the frame's other-format file."""
+        """Atomically write an [H, W, 3] uint8 RGB image; remove the frame's other-format file.
+
+        `encoded`: the file's bytes when `rgb` was decoded from a file already in format
+        `ext` and is stored unchanged — copied as they are, so a JPEG is not re-encoded.
+        """
         path = self.image_path(camera, frame, ext=ext)
         self._check_size(camera, path, np.shape(rgb))
-        images.write_rgb(path, rgb, quality)
+        if encoded is None:
+            images.write_rgb(path, rgb, quality)
+        else:
+            write_bytes(path, encoded)
         for other in images.IMAGE_EXTS:
             if other != path.suffix:
                 path.with_suffix(other).unlink(missing_ok=True)

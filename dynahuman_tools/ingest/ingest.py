@@ -218,21 +218,33 @@ class IngestWork:
         """Convert and write one frame; return whether its mask has any person pixel."""
         cj = self.cameras[camera]
         mask = self._mask(cj, job, rgb)
+        unchanged = True
         if cj.undistort and cj.calibrated.has_distortion:
+            unchanged = False
             m1, m2 = _undistort_maps(cj.calibrated)
             rgb = cv2.remap(rgb, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
             if mask is not None:
                 mask = cv2.remap(mask.astype(np.uint8), m1, m2, cv2.INTER_NEAREST) > 0
         size = (cj.written.width, cj.written.height)
         if size != (rgb.shape[1], rgb.shape[0]):
+            unchanged = False
             rgb = _resize(rgb, size)
             if mask is not None:
                 mask = _resize(mask.astype(np.uint8) * 255, size) >= 128
-        self.dataset.write_image(camera, job.frame, rgb, quality=self.jpeg_quality, ext=self.image_ext)
+        self.dataset.write_image(camera, job.frame, rgb, quality=self.jpeg_quality, ext=self.image_ext,
+                                 encoded=self._copyable(job, unchanged))
         if mask is None:
             return True
         self.dataset.write_mask(camera, job.frame, mask)
         return bool(mask.any())
+
+    def _copyable(self, job: FrameJob, unchanged: bool) -> bytes | None:
+        """The source file's bytes when it can be stored as is: a JPEG kept as JPEG with no
+        resampling. Re-encoding would add a second round of JPEG error for nothing."""
+        suffix = job.source.path.suffix.lower()
+        if unchanged and not job.source.is_video and self.image_ext == ".jpg" and suffix in (".jpg", ".jpeg"):
+            return job.source.path.read_bytes()
+        return None
 
     def _mask(self, cj: CameraJob, job: FrameJob, rgb: np.ndarray) -> np.ndarray | None:
         spec = self.masks

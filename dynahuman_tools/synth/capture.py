@@ -20,8 +20,9 @@ Layout written under `out/` (EasyMocap, so `dyna ingest --format easymocap` read
     preview.png                       with `preview`: all views of the middle frame
 
 Images read the albedo bilinearly from an `atlas_resolution` bake of the subject's solid
-texture; the GT textures evaluate the same function at their own texel centres (with
-atlas = texture resolution, the images sample exactly the GT albedo). Frames are rendered
+texture; the GT albedo is that atlas box-filtered to the texture resolution (what the
+images can tell at that resolution; with atlas = texture resolution, the images sample
+exactly the GT albedo). Frames are rendered
 one after another with the views of a frame in parallel (the
 rasterizer's numba threads). Everything derives from the seeds, so a config gives
 byte-identical files.
@@ -163,15 +164,36 @@ def _encode(ext: str, image: np.ndarray, params: list[int] | None = None) -> byt
     return buf.tobytes()
 
 
+def box_filtered_albedo(point: AlbedoAtlas, render: AlbedoAtlas, valid_hi: np.ndarray) -> np.ndarray:
+    """[R, R, 3] the render atlas averaged over each GT texel (where it is defined).
+
+    The images sample the (finer) render atlas, so the texture a perfect embedding can
+    recover at R is its box filter, not the albedo function point-sampled at R; texels the
+    fine atlas barely covers keep the point sample.
+    """
+    R = point.image.shape[0]
+    weight = valid_hi.astype(np.float32)
+    num = cv2.resize(render.image * weight[..., None], (R, R), interpolation=cv2.INTER_AREA)
+    den = cv2.resize(weight, (R, R), interpolation=cv2.INTER_AREA)[..., None]
+    return np.where(den > 0.25, num / np.maximum(den, 1e-6), point.image).astype(np.float64)
+
+
 class _TextureWriter:
     """GT textures in UV space: per-texel albedo is fixed, shading follows each frame."""
 
-    def __init__(self, body, subject: Subject, rest: np.ndarray, parts: np.ndarray, resolution: int):
+    def __init__(self, body, subject: Subject, rest: np.ndarray, parts: np.ndarray, resolution: int,
+                 atlas_resolution: int):
         self.body = body
         self.tmap = TexelMap.for_body(body, resolution)
-        self.atlas = AlbedoAtlas.bake(subject, self.tmap, rest, parts, body.uv.numpy(),
-                                      body.face_uv.numpy())
-        self.albedo = self.atlas.image.astype(np.float64)
+        uv, face_uv = body.uv.numpy(), body.face_uv.numpy()
+        self.atlas = AlbedoAtlas.bake(subject, self.tmap, rest, parts, uv, face_uv)
+        if atlas_resolution == resolution:
+            self.render_atlas = self.atlas
+            self.albedo = self.atlas.image.astype(np.float64)
+        else:
+            fine = TexelMap.for_body(body, atlas_resolution)
+            self.render_atlas = AlbedoAtlas.bake(subject, fine, rest, parts, uv, face_uv)
+            self.albedo = box_filtered_albedo(self.atlas, self.render_atlas, fine.valid)
 
     def layers(self, vertices: np.ndarray, normals: np.ndarray, root: np.ndarray) -> dict:
         valid = self.tmap.valid
@@ -243,10 +265,9 @@ def synthesize(out: str | Path, config: SynthConfig, *, progress: bool = False) 
     faces = body.faces.numpy()
     rest_v = body.rest_vertices(torch.as_tensor(shape)[None])[0].double().numpy()
     parts = part_weights(body.joint_names, body.lbs_weights.numpy())
-    textures = _TextureWriter(body, subject, rest_v, parts, config.texture_resolution)
-    atlas = textures.atlas if config.atlas_resolution == config.texture_resolution else (
-        AlbedoAtlas.bake(subject, TexelMap.for_body(body, config.atlas_resolution), rest_v, parts,
-                         body.uv.numpy(), body.face_uv.numpy()))
+    textures = _TextureWriter(body, subject, rest_v, parts, config.texture_resolution,
+                              config.atlas_resolution)
+    atlas = textures.render_atlas
 
     write_easymocap({c.name: c for c in cameras}, out / "intri.yml", out / "extri.yml")
     _write_ground_truth(out, body, config, shape, seq, frames)
