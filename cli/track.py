@@ -1,0 +1,54 @@
+"""`dyna track`: the three-step body fit (markers → per frame → smoothed chunks)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from cli.common import parse_frames, report_stage
+
+
+def track(
+    dataset: Path = typer.Argument(..., help="Dataset folder (after `dyna markers`, ideally `dyna reconstruct`)."),
+    body: str = typer.Option("anny", help="Body model: anny (built in) or smplx (needs --body-model-path)."),
+    body_model_path: Path = typer.Option(None, help="SMPL-X model file or folder (SMPLX_NEUTRAL.npz)."),
+    frames: str = typer.Option(None, help="Frames to track, e.g. 0:100 or 3,7,9 (default all)."),
+    chunk_frames: int = typer.Option(120, help="Frames per step-3 chunk."),
+    chunk_overlap: int = typer.Option(20, help="Overlap of neighbouring step-3 chunks (frames)."),
+    min_confidence: float = typer.Option(0.2, help="Markers below this confidence are interpolated."),
+    workers: int = typer.Option(1, help="Worker processes for the per-frame and per-chunk steps."),
+) -> None:
+    """Fit the body model to the markers and point clouds; write track/body.npz and
+    track/residuals.png.
+
+    Example:  dyna track data/subject01 --workers 2
+    """
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.track import TrackConfig
+    from dynahuman_tools.track import track as run
+
+    ds = Dataset.open(dataset)
+    try:
+        config = TrackConfig(chunk_frames=chunk_frames, chunk_overlap=chunk_overlap,
+                             min_confidence=min_confidence)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    console = Console()
+    report = run(ds, config, body=body, body_model_path=body_model_path,
+                 frames=parse_frames(frames, ds.frames), workers=workers)
+    for step, step_report in report.steps.items():
+        report_stage(console, f"track {step}", step_report)
+    summary = report.summary
+    console.print(
+        f"wrote {summary['result']}: {summary['frames']} frames, {summary['chunks']} chunk(s); "
+        f"median marker residual step 1/2/3: {summary['median_markers_step1_mm']} / "
+        f"{summary['median_markers_step2_mm']} / {summary['median_markers_step3_mm']} mm; "
+        f"{summary['frames_markers_interpolated']} frame(s) with interpolated markers, "
+        f"{summary['frames_without_points']} without a point cloud"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    app.command("track")(track)

@@ -1,0 +1,307 @@
+"""Body tracking: kinematics, initialisation, fitting, chunk blending, the stage, export."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from dynahuman_tools.body.lbs import axis_angle_to_matrix
+from dynahuman_tools.errors import DynaError, StageError
+from dynahuman_tools.track.config import TrackConfig
+from dynahuman_tools.track.fit import Motion
+from dynahuman_tools.track.init import initial_global, kabsch
+from dynahuman_tools.track.io import fill_missing_markers
+from dynahuman_tools.track.kinematics import FitBody, voxel_subsample
+from dynahuman_tools.track.priors import free_joints
+from dynahuman_tools.track.step1 import fit_step1, initial_motion, key_frame_rows
+from dynahuman_tools.track.step2 import fit_step2
+from dynahuman_tools.track.step3 import blend_chunks, blend_weights, chunk_ranges, fit_step3
+from dynahuman_tools.track.synthetic import synthetic_sequence
+
+LAYOUT = "coco17_feet"
+FAST = TrackConfig(step1_iterations=120, shape_points_iterations=20, step2_iterations=10,
+                   step2_rounds=2, step3_iterations=10, step3_rounds=1)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """As the stage does: small tensors are ~10× slower with intra-op threads on 2 busy cores."""
+    from dynahuman_tools.track.stage import single_threaded
+
+    with single_threaded():
+        yield
+
+
+@pytest.fixture(scope="module")
+def fit_body(anny_body):
+    rest = anny_body.rest_vertices(anny_body.default_shape()[None])[0].detach().numpy()
+    return FitBody(anny_body, LAYOUT, torch.from_numpy(voxel_subsample(rest, FAST.surface_spacing)))
+
+
+def _names(body):
+    return body.marker_layouts()[LAYOUT]
+
+
+def _mpjpe_mm(body, motion, shape, gt_joints):
+    with torch.no_grad():
+        out = body(torch.tensor(motion.pose(), dtype=torch.float32), torch.as_tensor(shape)[None],
+                   torch.tensor(motion.transl, dtype=torch.float32))
+    return float(np.linalg.norm(out.joints.numpy() - gt_joints, axis=-1).mean() * 1000)
+
+
+def test_fit_body_matches_forward(anny_body, fit_body):
+    torch.manual_seed(0)
+    pose = 0.3 * torch.randn(4, anny_body.num_joints, 3)
+    shape = (anny_body.default_shape() + 0.1 * torch.randn(anny_body.shape_dim))[None]
+    transl = torch.randn(4, 3)
+    out = anny_body(pose, shape, transl)
+    rest = fit_body.rest_state(shape)
+    joints, transforms = fit_body.transforms(axis_angle_to_matrix(pose), rest, transl)
+    assert torch.allclose(transforms, out.transforms[:, :, :3], atol=1e-5)
+    assert torch.allclose(joints, out.joints, atol=1e-5)
+    marker_error = (fit_body.markers(transforms, rest) - anny_body.markers(LAYOUT, out)).abs().max()
+    assert marker_error < 1e-4, marker_error  # float32 sums in another order: < 0.1 mm
+    points, normals = fit_body.surface(transforms, rest)
+    assert torch.allclose(points, out.vertices[:, fit_body.sample_ids], atol=1e-5)
+    assert torch.allclose(normals.norm(dim=-1), torch.ones(()), atol=1e-4)
+
+
+def test_voxel_subsample_is_even():
+    rng = np.random.default_rng(0)
+    dense = rng.random((20000, 3)) * [0.1, 1.0, 1.0]  # a dense slab
+    ids = voxel_subsample(dense, 0.1)
+    assert len(ids) == len(np.unique(np.floor(dense / 0.1), axis=0))
+    assert np.all(np.diff(ids) > 0)
+
+
+def test_kabsch_recovers_a_rotation_from_coplanar_points():
+    rng = np.random.default_rng(1)
+    source = np.array([[0.2, 0.0, 0.5], [-0.2, 0.0, 0.5], [0.1, 0.0, 0.0], [-0.1, 0.0, 0.0]])
+    rotation = Rotation.random(random_state=2).as_matrix()
+    target = source @ rotation.T + [1.0, 2.0, 3.0]
+    r, t = kabsch(source, target + rng.normal(0, 1e-4, target.shape), np.ones(4))
+    assert np.abs(r - rotation).max() < 2e-3
+    assert np.allclose(np.linalg.det(r), 1.0)
+    assert np.abs(t - [1.0, 2.0, 3.0]).max() < 2e-3
+
+
+@pytest.mark.parametrize("name, rotation", [
+    ("lying on its back", Rotation.from_euler("x", -90, degrees=True)),
+    ("facing +x", Rotation.from_euler("z", 90, degrees=True)),
+    ("upside down, turned", Rotation.from_euler("xz", [180, 135], degrees=True)),
+])
+def test_global_init_for_any_orientation(anny_body, fit_body, name, rotation):
+    seq = synthetic_sequence(anny_body, 3, ("walk",), marker_noise=0.005, points=10,
+                             world_rotation=rotation.as_matrix())
+    track = fill_missing_markers(seq.frames, seq.markers[..., :3], seq.markers[..., 3], FAST)
+    motion = initial_motion(fit_body, track, _names(anny_body), anny_body.default_shape())
+    gt_root = Rotation.from_rotvec(seq.pose[:, 0].astype(np.float64))
+    error = (Rotation.from_matrix(motion.root) * gt_root.inv()).magnitude()
+    assert np.degrees(error).max() < 12, name
+    assert np.abs(motion.transl - seq.transl).max() < 0.08, name
+
+
+def test_initial_global_translation_convention():
+    # forward rotates about the root joint r0: x = R (m − r0) + r0 + t.
+    rest = np.array([[0.2, 0.0, 0.5], [-0.2, 0.0, 0.5], [0.1, 0.0, 0.0], [-0.1, 0.0, 0.0], [0.0, -0.1, 0.7]])
+    names = ["left_shoulder", "right_shoulder", "left_hip", "right_hip", "nose"]
+    root = np.array([0.0, 0.0, 0.1])
+    rotation = Rotation.from_euler("y", 40, degrees=True).as_matrix()
+    transl = np.array([0.5, -1.0, 2.0])
+    observed = (rest - root) @ rotation.T + root + transl
+    r, t = initial_global(observed[None], np.ones((1, 5)), rest, names, root)
+    assert np.allclose(r[0], rotation, atol=1e-9) and np.allclose(t[0], transl, atol=1e-9)
+
+
+def test_missing_markers_are_interpolated_and_flagged():
+    frames = np.arange(10)
+    positions = np.zeros((10, 8, 3))
+    positions[..., 0] = frames[:, None] * 0.1  # every marker moves along x
+    confidence = np.ones((10, 8))
+    confidence[3:5, 2] = 0.05  # weak → missing
+    confidence[7] = 0.0  # the whole frame missing
+    positions[7] = np.nan
+    config = TrackConfig(min_markers=4)
+    track = fill_missing_markers(frames, positions, confidence, config)
+    assert track.interpolated[3:5, 2].all() and track.interpolated[7].all()
+    assert track.interpolated.sum() == 2 + 8
+    assert np.allclose(track.positions[:, :, 0], frames[:, None] * 0.1, atol=1e-6)
+    assert np.allclose(track.confidence[track.interpolated], config.interpolated_confidence)
+    assert list(np.flatnonzero(track.frames_interpolated)) == [3, 4, 7]
+    with pytest.raises(StageError, match="no frame has 4 markers"):
+        fill_missing_markers(frames, positions, np.zeros((10, 8)), config)
+
+
+def test_recover_known_pose_and_shape(anny_body, fit_body):
+    shape = np.array([0.6, 0.4, 0.5, 0.45, 0.65, 0.5], np.float32)
+    seq = synthetic_sequence(anny_body, 24, ("walk",), shape=shape, marker_noise=0.005, points=1500, seed=3)
+    track = fill_missing_markers(seq.frames, seq.markers[..., :3], seq.markers[..., 3], FAST)
+    free = free_joints(anny_body, LAYOUT)
+    rows = key_frame_rows(np.ones(24, bool), FAST.shape_points_frames)
+    step1 = fit_step1(fit_body, free, FAST, track, _names(anny_body), {int(r): seq.scans[r] for r in rows})
+    mpjpe1 = _mpjpe_mm(anny_body, step1.motion, step1.shape, seq.joints)
+    step2 = fit_step2(fit_body, free, FAST, step1.motion, step1.shape, track, seq.scans)
+    mpjpe2 = _mpjpe_mm(anny_body, step2, step1.shape, seq.joints)
+    assert mpjpe1 < 25 and mpjpe2 < 20, (mpjpe1, mpjpe2)
+    # What shape mostly decides is the skeleton: rest joints within a centimetre.
+    with torch.no_grad():
+        est = anny_body.rest_joints(step1.shape[None])[0]
+        gt = anny_body.rest_joints(torch.as_tensor(shape)[None])[0]
+    assert float((est - gt).norm(dim=-1).mean()) < 0.012
+
+
+def test_chunk_ranges_cover_with_overlap():
+    assert chunk_ranges(50, 120, 20) == [(0, 50)]
+    for frames in (121, 220, 300, 1000):
+        ranges = chunk_ranges(frames, 120, 20)
+        assert ranges[0][0] == 0 and ranges[-1][1] == frames
+        assert all(b - a == 120 for a, b in ranges)
+        assert all(r0[1] - r1[0] >= 20 for r0, r1 in zip(ranges, ranges[1:]))
+
+
+def test_blend_weights_are_linear_ramps_summing_to_one():
+    ranges = [(0, 120), (100, 220)]
+    w = blend_weights(ranges, 220)
+    assert np.allclose(w.sum(0), 1.0)
+    assert np.allclose(w[0, :100], 1.0) and np.allclose(w[1, 120:], 1.0)
+    ramp = w[1, 100:120]
+    assert np.allclose(np.diff(ramp), 1.0 / 21) and 0 < ramp[0] < 0.1
+
+
+def test_blending_two_disagreeing_chunks_has_no_jump():
+    # Two chunk solutions that differ by a constant offset: the blend moves from one to the
+    # other in equal steps across the overlap instead of jumping at one frame.
+    frames, ranges = 220, [(0, 120), (100, 220)]
+    chunks = []
+    for offset, (a, b) in zip((0.0, 0.05), ranges):
+        n = b - a
+        root = Rotation.from_rotvec(np.tile([0.0, 0.0, 10.0 * offset], (n, 1))).as_matrix()
+        chunks.append(Motion(root, np.full((n, 3, 3), offset), np.full((n, 3), offset)))
+    blended = blend_chunks(chunks, ranges, frames)
+    steps = np.abs(np.diff(blended.transl[:, 0]))
+    assert steps.max() <= 0.05 / 21 + 1e-9
+    assert np.allclose(blended.transl[:100], 0.0) and np.allclose(blended.transl[120:], 0.05)
+    assert np.allclose(np.linalg.det(blended.root), 1.0)
+
+
+def test_two_chunk_step3_is_continuous(anny_body, fit_body):
+    config = TrackConfig(chunk_frames=30, chunk_overlap=8, step3_iterations=8, step3_rounds=1)
+    seq = synthetic_sequence(anny_body, 52, ("walk",), marker_noise=0.005, points=600, seed=5)
+    track = fill_missing_markers(seq.frames, seq.markers[..., :3], seq.markers[..., 3], config)
+    free = free_joints(anny_body, LAYOUT)
+    shape = torch.as_tensor(seq.shape)
+    noisy = Motion.from_pose(seq.pose + np.random.default_rng(0).normal(0, 0.03, seq.pose.shape), seq.transl)
+    ranges = chunk_ranges(52, config.chunk_frames, config.chunk_overlap)
+    assert len(ranges) == 2
+    chunks = []
+    for a, b in ranges:
+        rows = np.arange(a, b)
+        sub = type(track)(track.frames[rows], track.positions[rows], track.confidence[rows], track.interpolated[rows])
+        chunks.append(fit_step3(fit_body, free, config, noisy.take(rows), shape, sub, [seq.scans[r] for r in rows]))
+    blended = blend_chunks(chunks, ranges, 52)
+    with torch.no_grad():
+        out = anny_body(torch.tensor(blended.pose(), dtype=torch.float32), shape[None],
+                        torch.tensor(blended.transl, dtype=torch.float32))
+    motion = out.vertices.diff(dim=0).norm(dim=-1).mean(1).numpy()  # [F-1] per-step vertex motion
+    borders = [ranges[1][0] - 1, ranges[1][0], ranges[0][1] - 1, ranges[0][1]]
+    elsewhere = np.delete(motion, borders)
+    assert motion[borders].max() <= 2.0 * np.median(elsewhere)
+
+
+def test_free_joints_are_closed_under_parents(anny_body):
+    free = set(free_joints(anny_body, LAYOUT).tolist())
+    parents = anny_body.parents.tolist()
+    assert 0 not in free
+    assert all(parents[j] in free or parents[j] == 0 for j in free)
+    names = {anny_body.joint_names[j] for j in free}
+    assert {"upperleg01.L", "lowerleg01.R", "upperarm01.L", "lowerarm01.R", "neck01"} <= names
+
+
+def _small_dataset(root, body, frames=14, missing_cloud=(5,), missing_markers=(9,)):
+    """A dataset built by hand: one camera, GT-derived markers and point clouds."""
+    from dynahuman_tools.camera import look_at
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.io import write_npz
+    from dynahuman_tools.recon.ply import write_point_cloud
+    from dynahuman_tools.recon.surface import PointCloud
+
+    seq = synthetic_sequence(body, frames, ("walk",), marker_noise=0.004, points=1200, seed=7)
+    camera = look_at("cam0", np.array([0.0, -4.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                     focal=300.0, width=64, height=64)
+    ds = Dataset.create(root, subject="synthetic", fps=30.0, frames=list(range(frames)),
+                        cameras={"cam0": camera}, source={"kind": "test"}, up_axis="+z")
+    markers = seq.markers.copy()
+    for f in missing_markers:
+        markers[f, :, 3] = 0.0
+    write_npz(root / "markers" / "markers3d.npz", frames=seq.frames, markers=markers,
+              names=np.array(_names(body)), layout=np.array(LAYOUT))
+    for f in range(frames):
+        if f not in missing_cloud:
+            scan = seq.scans[f]
+            write_point_cloud(root / "recon" / f"{f:06d}.ply",
+                              PointCloud(scan.points, scan.normals, np.zeros_like(scan.points, np.uint8)))
+    return ds, seq
+
+
+def test_track_stage_end_to_end(anny_body, tmp_path):
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.track import export_meshes, read_track_result, track
+
+    ds, seq = _small_dataset(tmp_path / "ds", anny_body)
+    config = TrackConfig(step1_iterations=90, shape_points_frames=3, shape_points_iterations=10,
+                         step2_iterations=8, step2_rounds=2, step2_batch=5, step3_iterations=8,
+                         step3_rounds=1, chunk_frames=8, chunk_overlap=2)
+    report = track(ds, config, progress=False)
+    assert report.ok, report.steps
+    assert [report.steps[s].done for s in ("step1", "step2", "step3")] == [1, 3, 2]
+    result = read_track_result(tmp_path / "ds" / "track" / "body.npz")
+    assert result.body_model == "anny" and result.body_config == "anny"
+    assert result.topology_id == anny_body.topology_id
+    assert result.pose.shape == (14, anny_body.num_joints, 3) and result.pose.dtype == np.float32
+    assert list(result.frames) == list(range(14))
+    for step in (1, 2, 3):
+        assert result.residuals[f"residual_markers_step{step}"].shape == (14,)
+    points3 = result.residuals["residual_points_step3"]
+    assert np.isnan(points3[5]) and np.isfinite(np.delete(points3, 5)).all()
+    assert list(np.flatnonzero(result.flags["frames_without_points"])) == [5]
+    assert list(np.flatnonzero(result.flags["frames_markers_interpolated"])) == [9]
+    assert np.nanmedian(result.residuals["residual_markers_step3"]) < 0.02
+    assert (tmp_path / "ds" / "track" / "residuals.png").stat().st_size > 10000
+    mpjpe = _mpjpe_mm(anny_body, Motion.from_pose(result.pose, result.transl), result.shape, seq.joints)
+    assert mpjpe < 30, mpjpe
+    record = Dataset.open(tmp_path / "ds").stage("track")
+    assert record["status"] == "done" and record["summary"]["chunks"] == 2
+    assert record["params"]["config"]["chunk_frames"] == 8
+
+    again = track(Dataset.open(tmp_path / "ds"), config, progress=False)
+    assert [again.steps[s].skipped for s in ("step1", "step2", "step3")] == [1, 3, 2]
+    assert all(r.done == 0 for r in again.steps.values())
+
+    written = export_meshes(ds, tmp_path / "meshes", frames=[0, 13])
+    from plyfile import PlyData
+
+    ply = PlyData.read(str(written[1]))
+    xyz = np.stack([ply["vertex"][c] for c in "xyz"], 1)
+    assert {"s", "t"} <= set(ply["vertex"].data.dtype.names)
+    assert len(xyz) >= anny_body.num_vertices and len(ply["face"].data) == len(anny_body.faces)
+    with torch.no_grad():
+        out = anny_body(torch.tensor(result.pose[13:]), torch.tensor(result.shape)[None],
+                        torch.tensor(result.transl[13:]))
+    assert np.abs(np.sort(xyz[:, 2])[[0, -1]] - np.sort(out.vertices[0, :, 2].numpy())[[0, -1]]).max() < 1e-5
+
+
+def test_track_stage_bad_inputs(anny_body, tmp_path):
+    from dynahuman_tools.camera import look_at
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.track import track
+
+    camera = look_at("cam0", np.array([0.0, -4.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                     focal=300.0, width=64, height=64)
+    ds = Dataset.create(tmp_path / "ds", subject="s", fps=30.0, frames=[0, 1], cameras={"cam0": camera},
+                        source={"kind": "test"}, up_axis="+z")
+    with pytest.raises(StageError, match="markers3d.npz.*markers file not found.*dyna markers"):
+        track(ds, progress=False)
+    with pytest.raises(DynaError, match="SMPL-X needs its model files.*--body anny"):
+        track(ds, body="smplx", progress=False)
