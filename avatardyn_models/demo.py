@@ -1,7 +1,7 @@
 """The end-to-end demo behind `dyna demo` / `make demo`, on the built-in synthetic capture.
 
-Every step runs the real code at small sizes. Steps whose stage is not in the toolkit yet
-are listed as "not built yet" so the demo stays honest about what it exercised.
+Every step runs the real code at small sizes. Steps of the method that are not in the
+toolkit yet are listed as "not built yet" so the demo stays honest about what it ran.
 """
 
 from __future__ import annotations
@@ -9,26 +9,13 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
-from dynahuman_tools.dataset import Dataset
-from dynahuman_tools.ingest import ingest
-from dynahuman_tools.recon.stage import reconstruct
+from dynahuman_tools.run.pipeline import PipelineOptions, run_pipeline
 from dynahuman_tools.synth import preset as synth_preset
 from dynahuman_tools.synth import synthesize
 
-# The pipeline after ingest, in order; each entry moves to `_built_steps` when it lands.
-NOT_BUILT_YET = [
-    "markers",
-    "track",
-    "deform",
-    "embed-textures",
-    "train ggd",
-    "train dtg",
-    "dynamize",
-    "eval",
-    "report",
-]
+# The steps after the capture-processing chain, in order.
+NOT_BUILT_YET = ["train ggd", "train dtg", "dynamize", "eval", "report"]
 
 
 @dataclass
@@ -36,24 +23,22 @@ class DemoReport:
     out: Path
     dataset: Path
     seconds: dict[str, float] = field(default_factory=dict)
+    failed: dict[str, dict[str, str]] = field(default_factory=dict)
     not_built: list[str] = field(default_factory=lambda: list(NOT_BUILT_YET))
 
 
-def _timed(report: DemoReport, name: str, fn: Callable[[], object]) -> object:
-    start = time.perf_counter()
-    result = fn()
-    report.seconds[name] = time.perf_counter() - start
-    return result
-
-
-def run_demo(out: str | Path, *, preset: str = "demo", seed: int = 0, workers: int = 2) -> DemoReport:
-    """Synthesize a capture into `out/capture`, ingest it into `out/dataset`, run what exists."""
+def run_demo(
+    out: str | Path, *, preset: str = "demo", seed: int = 0, workers: int = 2, detector: str = "mediapipe"
+) -> DemoReport:
+    """Synthesize a capture into `out/capture`, then run `dyna run` on it into `out/dataset`."""
     out = Path(out)
     capture, dataset = out / "capture", out / "dataset"
     report = DemoReport(out=out, dataset=dataset)
-    config = synth_preset(preset, seed=seed, preview=True)
-    _timed(report, "synth", lambda: synthesize(capture, config, progress=True))
-    _timed(report, "ingest", lambda: ingest(capture, dataset, format="easymocap", workers=workers))
-    ds = Dataset.open(dataset)
-    _timed(report, "reconstruct", lambda: reconstruct(ds, workers=workers))
+    start = time.perf_counter()
+    if not (capture / "synth.json").is_file():
+        synthesize(capture, synth_preset(preset, seed=seed, preview=True), progress=True)
+    report.seconds["synth"] = time.perf_counter() - start
+    pipeline = run_pipeline(capture, dataset, PipelineOptions(detector=detector, workers=workers))
+    report.seconds.update(pipeline.seconds)
+    report.failed = pipeline.failed
     return report

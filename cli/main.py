@@ -36,6 +36,11 @@ COMMAND_MODULES = [
     "cli.deform",
     "cli.export_mesh",
     "cli.embed_textures",
+    "cli.run",
+    "cli.train",
+    "cli.train_dtg",
+    "cli.sample_dtg",
+    "cli.render_ggd",
     "cli.demo",
 ]
 

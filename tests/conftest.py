@@ -42,6 +42,8 @@ def random_smplx_arrays(num_vertices: int = 200, seed: int = 0) -> dict[str, np.
         "f": faces.astype(np.uint32),
         "vt": rng.random((num_uv, 2)),
         "ft": rng.integers(0, num_uv, faces.shape).astype(np.uint32),
+        # our extension for non-official topologies: ids of the 11 face/feet markers
+        "marker_vertices": rng.choice(num_vertices, 11, replace=False).astype(np.int64),
     }
 
 

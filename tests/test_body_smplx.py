@@ -7,6 +7,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from conftest import random_smplx_arrays
 
 from dynahuman_tools.body.lbs import axis_angle_to_matrix
 from dynahuman_tools.body.markers import COCO17_FEET, SMPLX_VERTEX_MARKERS
@@ -103,11 +104,24 @@ def test_markers_mix_joint_rows_and_vertices(body):
     torch.testing.assert_close(rest_markers[0, knee], rest.joints[0, body.joint_index("left_knee")])
 
 
-def test_unofficial_topology_without_marker_ids_says_so(smplx_test_model_dir):
-    body = load_body_model("smplx", smplx_test_model_dir)
-    assert body is load_body_model("smplx", str(smplx_test_model_dir))
+def test_unofficial_topology_without_marker_ids_says_so(tmp_path):
+    arrays = random_smplx_arrays()
+    del arrays["marker_vertices"]
+    np.savez(tmp_path / "SMPLX_NEUTRAL.npz", **arrays)
+    body = load_body_model("smplx", tmp_path)
+    assert body is load_body_model("smplx", str(tmp_path))
     with pytest.raises(DynaError, match="SMPLX_NEUTRAL.npz.*200 vertices.*marker_vertices"):
         body.marker_regressor("coco17_feet")
+
+
+def test_marker_vertex_ids_come_from_the_model_file(smplx_test_model_dir):
+    body = load_body_model("smplx", smplx_test_model_dir)
+    ids = random_smplx_arrays()["marker_vertices"]
+    regressor = body.marker_regressor("coco17_feet")
+    names = body.marker_layouts()["coco17_feet"]
+    for name, vid in zip(SMPLX_VERTEX_MARKERS, ids):
+        row = regressor[names.index(name)]
+        assert int(row.argmax()) == int(vid) and float(row.sum()) == pytest.approx(1.0)
 
 
 def test_a_pose_lowers_arms(body):

@@ -8,6 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from dynahuman_tools.body.lbs import axis_angle_to_matrix
+from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import DynaError, StageError
 from dynahuman_tools.track.config import TrackConfig
 from dynahuman_tools.track.fit import Motion
@@ -305,3 +306,22 @@ def test_track_stage_bad_inputs(anny_body, tmp_path):
         track(ds, progress=False)
     with pytest.raises(DynaError, match="SMPL-X needs its model files.*--body anny"):
         track(ds, body="smplx", progress=False)
+
+
+def test_smplx_backend_run_completes_on_the_test_model(synth_test_dataset, smplx_test_model_dir, tmp_path):
+    """The issue's SMPL-X check: the stage runs end to end (a random model: quality not measured)."""
+    import shutil
+
+    from dynahuman_tools.markers.stage import MarkersConfig, run_markers
+    from dynahuman_tools.track import track
+    from dynahuman_tools.track.io import read_track_result
+
+    root = tmp_path / "ds"
+    shutil.copytree(synth_test_dataset, root)
+    ds = Dataset.open(root)
+    run_markers(ds, MarkersConfig(detector="gt"), progress=False)
+    report = track(Dataset.open(root), body="smplx", body_model_path=smplx_test_model_dir, progress=False)
+    assert report.ok
+    result = read_track_result(root / "track" / "body.npz")
+    assert result.body_model == "smplx" and result.pose.shape[0] == len(ds.frames)
+    assert np.isfinite(result.pose).all() and np.isfinite(result.transl).all()

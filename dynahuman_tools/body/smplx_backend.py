@@ -167,7 +167,9 @@ class SmplxBodyModel(BodyModel):
     """`BodyModel` over an SMPL-X model file.
 
     marker_vertices: vertex ids of the face/feet markers (names as in
-    `markers.SMPLX_VERTEX_MARKERS`); the official ids are used for the official topology.
+    `markers.SMPLX_VERTEX_MARKERS`). Default: the official ids for the official topology;
+    for another topology (a custom or test model), the file's own `marker_vertices` array
+    if it has one — ids in the order of `SMPLX_VERTEX_MARKERS`, a key of this toolkit's.
     """
 
     name = "smplx"
@@ -224,6 +226,9 @@ class SmplxBodyModel(BodyModel):
         self.model_file = model_file
         if marker_vertices is None and self.v_template.shape[0] == SMPLX_NUM_VERTICES:
             marker_vertices = SMPLX_VERTEX_MARKERS
+        elif marker_vertices is None and "marker_vertices" in arrays:
+            ids = np.asarray(arrays["marker_vertices"]).astype(int).tolist()
+            marker_vertices = dict(zip(SMPLX_VERTEX_MARKERS, ids, strict=True))
         self.marker_vertices = None if marker_vertices is None else dict(marker_vertices)
         self.topology_id = topology_id(self.name, self.faces, self.uv, self.face_uv)
         self._levels = kinematic_levels(self.parents)

@@ -1,0 +1,105 @@
+"""Motion conditioning of the DTG: posed, root-normalized normal maps of the *bare* body.
+
+    motion = load_motion("motion.npz")            # or "walk+reach" (a `dyna synth` blend)
+    normals = motion_normal_maps(body, motion, resolution=256)   # [F, 3, R, R]
+
+Training conditions on the same maps computed from the tracked (or GT) pose, not on the
+texture files' `normal` layer: that layer is the normal of the *clothed* surface, so it
+already shows the folds the DTG has to generate, and at sampling time only a pose exists.
+Root normalization removes the global rotation and translation (see
+`dynahuman_tools.body.uv_maps`), so `transl` does not change the maps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dynahuman_tools.body.texel_map import TexelMap
+from dynahuman_tools.body.uv_maps import posed_normal_map
+from dynahuman_tools.errors import DynaError
+
+_MOTION_FIX = ("pass a motion .npz with `pose` [F,J,3] axis-angle (+ optional `transl` [F,3], "
+               "`shape` [S], `frames` [F]), e.g. `gt/body.npz` or `track/body.npz`, or a "
+               "`dyna synth` motion name such as walk or walk+reach")
+
+
+@dataclass
+class Motion:
+    """A pose sequence: pose [F,J,3] axis-angle, transl [F,3], shape [S] or None
+    (the body's default), frames [F] frame numbers, fps."""
+
+    pose: np.ndarray
+    transl: np.ndarray
+    shape: np.ndarray | None
+    frames: np.ndarray
+    fps: float = 30.0
+
+
+def load_motion(source: str | Path, body=None, *, frames: int = 60, fps: float = 30.0) -> Motion:
+    """A motion from an .npz file, or from `dyna synth` motion names joined by '+'
+    (Anny only; `frames` at `fps`). DynaError names the file and the missing key."""
+    path = Path(source)
+    if path.suffix == ".npz" or path.is_file():
+        return _motion_file(path)
+    return _synth_motion(str(source), body, frames, fps)
+
+
+def _motion_file(path: Path) -> Motion:
+    if not path.is_file():
+        raise DynaError("motion file not found", path=path, fix=_MOTION_FIX)
+    with np.load(path, allow_pickle=False) as z:
+        if "pose" not in z:
+            raise DynaError(f"motion file has no `pose` array (keys: {sorted(z.files)})",
+                            path=path, fix=_MOTION_FIX)
+        pose = z["pose"].astype(np.float32)
+        if pose.ndim != 3 or pose.shape[-1] != 3:
+            raise DynaError(f"`pose` has shape {pose.shape}, expected [F,J,3]", path=path, fix=_MOTION_FIX)
+        F = len(pose)
+        transl = z["transl"].astype(np.float32) if "transl" in z else np.zeros((F, 3), np.float32)
+        shape = z["shape"].astype(np.float32).reshape(-1) if "shape" in z else None
+        frame_ids = z["frames"].astype(np.int64) if "frames" in z else np.arange(F)
+        fps = float(z["fps"]) if "fps" in z else 30.0
+    return Motion(pose, transl, shape, frame_ids, fps)
+
+
+def _synth_motion(names: str, body, frames: int, fps: float) -> Motion:
+    from dynahuman_tools.synth.motions import MOTIONS, anny_pose, blend_sequence
+
+    parts = [n for n in names.split("+") if n]
+    unknown = [n for n in parts if n not in MOTIONS]
+    if unknown or not parts:
+        raise DynaError(f"'{names}' is neither a motion file nor `dyna synth` motions "
+                        f"(unknown: {unknown or names}; known: {', '.join(MOTIONS)})",
+                        path=Path(names), fix=_MOTION_FIX)
+    if body is None or body.name != "anny":
+        raise DynaError(f"synth motions drive the Anny body, not {getattr(body, 'name', None)}",
+                        path=Path(names), fix="use --body anny or pass a motion .npz")
+    shape = body.default_shape()[None]
+    rest = body.rest_joints(shape.to(body.dtype))[0].double().numpy()
+    pose = anny_pose(blend_sequence(parts, frames, fps), body.joint_names, rest).astype(np.float32)
+    return Motion(pose, np.zeros((frames, 3), np.float32), None, np.arange(frames), fps)
+
+
+@torch.no_grad()
+def motion_normal_maps(body, motion: Motion, resolution: int, *, chunk: int = 32) -> torch.Tensor:
+    """[F, 3, R, R] posed root-normalized normal maps of the bare body (zeros off-chart)."""
+    tmap = TexelMap.for_body(body, resolution)
+    shape = body.default_shape() if motion.shape is None else torch.as_tensor(motion.shape)
+    shape = shape.to(body.dtype).reshape(1, -1)
+    if shape.shape[1] != body.shape_dim:
+        raise DynaError(f"motion shape has {shape.shape[1]} parameters, {body.name} takes {body.shape_dim}",
+                        path=None, fix="pass the shape of the same body model")
+    if motion.pose.shape[1] != body.num_joints:
+        raise DynaError(f"motion pose has {motion.pose.shape[1]} joints, {body.name} has {body.num_joints}",
+                        path=None, fix="pass a pose of the same body model")
+    maps = []
+    for s in range(0, len(motion.pose), chunk):
+        pose = torch.as_tensor(motion.pose[s:s + chunk]).to(body.dtype)
+        transl = torch.as_tensor(motion.transl[s:s + chunk]).to(body.dtype)
+        out = body(pose, shape, transl)
+        maps.append(posed_normal_map(out.vertices.float(), body.faces, tmap, out.transforms[:, 0].float()))
+    return torch.cat(maps)

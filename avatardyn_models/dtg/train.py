@@ -1,0 +1,242 @@
+"""Training the DTG: rectified flow on random texture-video windows (`dyna train dtg`).
+
+Run folder:
+
+    config.json          DTGConfig (with the backbone's own config) — what `sample-dtg` rebuilds
+    checkpoint.pt        weights, EMA, optimizer, step, RNG states (resume; loaded with
+                         `weights_only=True`: tensors and plain containers only)
+    ema.safetensors      EMA of the trainable tensors (tiny: all; Wan: LoRA + patch embedding)
+    metrics.jsonl        one JSON line per logged step: step, loss, lr, seconds
+    samples/step_%06d.mp4  generated | ground truth on a fixed window, every `sample_every` steps
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from avatardyn_models.dtg.backbones import Backbone, build_backbone
+from avatardyn_models.dtg.data import Batch, TextureSequence, WindowSampler, load_sequence
+from avatardyn_models.dtg.flow import flow_loss, frame_noise, noisy_sample, sample_sigmas
+from avatardyn_models.dtg.sample import generate
+from avatardyn_models.dtg.video import write_comparison
+from dynahuman_tools.errors import DynaError
+from dynahuman_tools.io import atomic_path, write_json
+
+
+@dataclass
+class DTGConfig:
+    """Everything that determines a DTG training run."""
+
+    backbone: str = "tiny"
+    backbone_config: dict = field(default_factory=dict)
+    window: int = 49
+    batch: int = 4
+    steps: int = 2000
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    warmup: int = 50
+    grad_clip: float = 1.0
+    ema: float = 0.999
+    objective: str = "flow"  # "flow" | "regression" (the deterministic baseline)
+    sigma_mode: str = "logit_normal"
+    sigma_mean: float = 0.0
+    sigma_std: float = 1.0
+    sigma_shift: float = 1.0
+    shared_noise: float = 0.3
+    jitter: float = 0.1
+    sample_steps: int = 20
+    sample_shift: float = 1.0
+    log_every: int = 10
+    checkpoint_every: int = 200
+    sample_every: int = 500
+    max_minutes: float | None = None
+    seed: int = 0
+    device: str = "cpu"
+
+
+@dataclass
+class TrainResult:
+    run: Path
+    step: int
+    losses: list[float]
+    seconds: float
+
+
+def working_resolution(config: DTGConfig) -> int:
+    """The texture resolution the data are loaded at for this backbone."""
+    return int(config.backbone_config.get("resolution", 64 if config.backbone == "tiny" else 256))
+
+
+def residual_scale(sequences: list[TextureSequence]) -> float:
+    """Std of the colour residual to the identity over valid texels (tiny's latent scale)."""
+    values = torch.cat([(s.color - s.identity)[:, :, s.valid].flatten() for s in sequences])
+    return max(float(values.std()), 1e-3)
+
+
+def build_from_config(config: DTGConfig, sequences: list[TextureSequence] | None = None) -> Backbone:
+    """The backbone of a config; tiny's `latent_scale` is measured on the data when unset."""
+    if config.backbone == "tiny" and "latent_scale" not in config.backbone_config and sequences:
+        config.backbone_config["latent_scale"] = residual_scale(sequences)
+    backbone = build_backbone(config.backbone, config.backbone_config)
+    config.backbone_config = backbone.config()
+    return backbone
+
+
+class EMA:
+    """Exponential moving average of named tensors, with the usual (1+n)/(10+n) warm-up."""
+
+    def __init__(self, state: dict[str, torch.Tensor], decay: float):
+        self.decay = decay
+        self.shadow = {k: v.detach().float().clone() for k, v in state.items()}
+
+    def update(self, state: dict[str, torch.Tensor], step: int) -> None:
+        d = min(self.decay, (1 + step) / (10 + step))
+        for k, v in state.items():
+            self.shadow[k].mul_(d).add_(v.detach().float(), alpha=1 - d)
+
+
+def step_loss(backbone: Backbone, batch: Batch, config: DTGConfig, generator: torch.Generator) -> torch.Tensor:
+    """The flow (or regression) loss of one batch, weighted to the valid texels."""
+    with torch.no_grad():
+        z0 = backbone.encode(batch.color, batch.identity)
+        cond = backbone.condition(batch.identity, batch.identity_normal, batch.normals)
+        weight = backbone.loss_weight(batch.valid[0]).to(z0)
+    B = z0.shape[0]
+    if config.objective == "regression":
+        noise, sigma = torch.zeros_like(z0), torch.ones(B)
+    else:
+        noise = frame_noise(tuple(z0.shape), shared=config.shared_noise, generator=generator).to(z0)
+        sigma = sample_sigmas(B, mode=config.sigma_mode, mean=config.sigma_mean, std=config.sigma_std,
+                              shift=config.sigma_shift, generator=generator)
+    sigma = sigma.to(z0.device)
+    v = backbone.velocity(noisy_sample(z0, noise, sigma), sigma, cond)
+    return flow_loss(v, z0, noise, weight)
+
+
+def _lr(config: DTGConfig, step: int) -> float:
+    warm = min(1.0, (step + 1) / max(1, config.warmup))
+    return config.lr * warm * 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, config.steps))))
+
+
+def load_run(run: str | Path, *, ema: bool = True, **backbone_overrides) -> tuple[Backbone, DTGConfig]:
+    """Rebuild a run's backbone with its EMA (or raw) trainable weights."""
+    run = Path(run)
+    path = run / "config.json"
+    if not path.is_file():
+        raise DynaError("not a DTG run folder (no config.json)", path=path,
+                        fix="pass the folder `dyna train dtg --out RUN` wrote")
+    data = json.loads(path.read_text(encoding="utf-8"))
+    config = DTGConfig(**{k: v for k, v in data.items() if k in DTGConfig.__dataclass_fields__})
+    config.backbone_config.update(backbone_overrides)
+    backbone = build_backbone(config.backbone, config.backbone_config)
+    weights = run / "ema.safetensors"
+    if ema and weights.is_file():
+        backbone.load_trainable_state_dict(load_file(str(weights)))
+    else:
+        ckpt = _load_checkpoint(run / "checkpoint.pt")
+        backbone.load_trainable_state_dict(ckpt["model"])
+    return backbone.eval(), config
+
+
+def _load_checkpoint(path: Path) -> dict:
+    if not path.is_file():
+        raise DynaError("no checkpoint in the run folder", path=path, fix="train first with `dyna train dtg`")
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _save(run: Path, backbone: Backbone, ema: EMA, opt, step: int, sampler: WindowSampler,
+          generator: torch.Generator) -> None:
+    state = {"model": {k: v.detach().cpu() for k, v in backbone.trainable_state_dict().items()},
+             "ema": ema.shadow, "optimizer": opt.state_dict(), "step": step,
+             "sampler_rng": sampler.state(), "noise_rng": generator.get_state()}
+    with atomic_path(run / "checkpoint.pt") as tmp:
+        torch.save(state, tmp)
+    with atomic_path(run / "ema.safetensors") as tmp:
+        save_file({k: v.contiguous() for k, v in ema.shadow.items()}, str(tmp))
+
+
+def _preview(run: Path, backbone: Backbone, ema: EMA, seq: TextureSequence, config: DTGConfig, step: int) -> None:
+    """Generated | GT mp4 of the first window of `seq`, with the EMA weights."""
+    live = {k: v.detach().clone() for k, v in backbone.trainable_state_dict().items()}
+    backbone.load_trainable_state_dict({k: v.to(live[k].dtype) for k, v in ema.shadow.items()})
+    T = config.window
+    with torch.no_grad():
+        video = generate(backbone, seq.identity[None], seq.identity_normal[None], seq.normals[None, :T],
+                         steps=config.sample_steps, shift=config.sample_shift, window=config.window,
+                         shared_noise=config.shared_noise, regression=config.objective == "regression")
+    backbone.load_trainable_state_dict(live)
+    mask = seq.valid.to(video.dtype)
+    write_comparison(run / "samples" / f"step_{step:06d}.mp4", video[0] * mask, seq.color[:T] * mask)
+
+
+def train_dtg(data: list[str | Path], run: str | Path, config: DTGConfig, *, body=None,
+              resume: bool = True, until: int | None = None, log=None) -> TrainResult:
+    """Train (or resume) a DTG run on texture-video sources (see `data.resolve_source`).
+
+    until: stop after this step (the schedule still spans `config.steps`), e.g. to split
+    a run over several sessions; log: called with each metrics line."""
+    from dynahuman_tools.body import load_body_model
+
+    run = Path(run)
+    run.mkdir(parents=True, exist_ok=True)
+    body = body or load_body_model("anny")
+    sequences = [load_sequence(p, body, working_resolution(config)) for p in data]
+    backbone = build_from_config(config, sequences).to(config.device)
+    backbone.check_frames(config.window)
+    write_json(run / "config.json", asdict(config))
+    params = [p for p in backbone.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+    sampler = WindowSampler(sequences, config.window, jitter=config.jitter, seed=config.seed)
+    generator = torch.Generator().manual_seed(config.seed + 1)
+    ema = EMA(backbone.trainable_state_dict(), config.ema)
+    step = 0
+    if resume and (run / "checkpoint.pt").is_file():
+        ckpt = _load_checkpoint(run / "checkpoint.pt")
+        backbone.load_trainable_state_dict(ckpt["model"])
+        ema.shadow = ckpt["ema"]
+        opt.load_state_dict(ckpt["optimizer"])
+        step = int(ckpt["step"])
+        sampler.set_state(ckpt["sampler_rng"])
+        generator.set_state(ckpt["noise_rng"])
+    start, losses = time.perf_counter(), []
+    backbone.train()
+    with open(run / "metrics.jsonl", "a", encoding="utf-8") as metrics:
+        while step < min(config.steps, until or config.steps):
+            if config.max_minutes is not None and time.perf_counter() - start > 60 * config.max_minutes:
+                break
+            for group in opt.param_groups:
+                group["lr"] = _lr(config, step)
+            loss = step_loss(backbone, _to(sampler.sample(config.batch), config.device), config, generator)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+            opt.step()
+            step += 1
+            ema.update(backbone.trainable_state_dict(), step)
+            losses.append(loss.item())
+            if step % config.log_every == 0 or step == config.steps:
+                line = {"step": step, "loss": sum(losses[-config.log_every:]) / len(losses[-config.log_every:]),
+                        "lr": _lr(config, step - 1), "seconds": round(time.perf_counter() - start, 2)}
+                metrics.write(json.dumps(line) + "\n")
+                metrics.flush()
+                if log:
+                    log(line)
+            if step % config.checkpoint_every == 0:
+                _save(run, backbone, ema, opt, step, sampler, generator)
+            if config.sample_every and step % config.sample_every == 0:
+                backbone.eval()
+                _preview(run, backbone, ema, sequences[0], config, step)
+                backbone.train()
+    _save(run, backbone, ema, opt, step, sampler, generator)
+    return TrainResult(run, step, losses, time.perf_counter() - start)
+
+
+def _to(batch: Batch, device: str) -> Batch:
+    return Batch(*(getattr(batch, f).to(device) for f in Batch.__dataclass_fields__))

@@ -1,0 +1,142 @@
+"""DTG benchmark: tiny-backbone training step time, and quality on a held-out motion.
+
+    python bench/bench_dtg.py [--minutes 4] [--frames 60] [--repeats 5]
+
+Quality: `dyna synth` captures of one subject (4 cameras at 128², GT textures 128²; the
+demo's 16 cameras only slow the synthesis, GT textures do not depend on them) on two
+training motions and one held-out motion. The tiny DTG (flow) and the regression
+baseline (same net, no noise) train for the given minutes each on the GT texture videos;
+both then generate the held-out motion from its bare-body normal maps. Metrics
+(`avatardyn_models.metrics.dynamics`) compare against the GT at the working resolution,
+over body-part regions (argmax of the texels' LBS part weights). Writes bench/results/dtg.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+RESULTS = Path(__file__).parent / "results" / "dtg.json"
+TRAIN_MOTIONS = (("walk", "reach"), ("squat", "wave"))
+HELD_OUT = ("jog", "arm_raise")
+
+
+def step_time(repeats: int, resolution: int = 64, window: int = 16, batch: int = 2) -> dict:
+    """Seconds per optimizer step of the default tiny backbone on random data."""
+    from avatardyn_models.dtg.backbones import build_backbone
+    from avatardyn_models.dtg.data import Batch
+    from avatardyn_models.dtg.train import DTGConfig, step_loss
+
+    b = build_backbone("tiny", {"resolution": resolution})
+    opt = torch.optim.AdamW(b.parameters(), lr=1e-3)
+    R = resolution
+    data = Batch(torch.rand(batch, window, 3, R, R), torch.rand(batch, window, 3, R, R), torch.rand(batch, 3, R, R),
+                 torch.rand(batch, 3, R, R), torch.ones(batch, R, R, dtype=torch.bool))
+    gen, times = torch.Generator().manual_seed(0), []
+    for _ in range(repeats + 1):
+        t0 = time.perf_counter()
+        loss = step_loss(b, data, DTGConfig(), gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    times = times[1:]
+    return {"resolution": R, "window": window, "batch": batch, "params": sum(p.numel() for p in b.parameters()),
+            "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times)}
+
+
+def body_part_regions(body, resolution: int) -> torch.Tensor:
+    """[r,r] long: 1 + argmax body-part group per texel (0 off-chart), at `resolution`."""
+    from avatardyn_models.dtg.backbones.tiny import resize_texture
+    from dynahuman_tools.body.texel_map import TexelMap
+    from dynahuman_tools.synth.garments import part_weights
+
+    tmap = TexelMap.for_body(body, 128)
+    parts = torch.as_tensor(tmap.interpolate(part_weights(body.joint_names, body.lbs_weights.numpy())))
+    soft = resize_texture(parts.permute(2, 0, 1)[None].float(), resolution)[0]
+    valid = resize_texture(torch.as_tensor(tmap.valid).float()[None, None], resolution)[0, 0] > 0.99
+    return torch.where(valid, soft.argmax(0) + 1, 0)
+
+
+def quality(minutes: float, frames: int, workdir: Path) -> dict:
+    from avatardyn_models.dtg.data import load_sequence
+    from avatardyn_models.dtg.sample import generate
+    from avatardyn_models.dtg.train import DTGConfig, load_run, train_dtg
+    from avatardyn_models.metrics.dynamics import dynamics_report
+    from dynahuman_tools.body import load_body_model
+    from dynahuman_tools.synth import preset, synthesize
+
+    body = load_body_model("anny")
+    caps = []
+    t0 = time.perf_counter()
+    for k, motions in enumerate((*TRAIN_MOTIONS, HELD_OUT)):
+        out = workdir / f"cap{k}"
+        if not (out / "synth.json").is_file():
+            synthesize(out, preset("demo", frames=frames, motions=motions, seed=0, cameras=4, resolution=128,
+                                   texture_resolution=128, atlas_resolution=128))
+        caps.append(out)
+    synth_s = time.perf_counter() - t0
+    res, window = 32, 16
+    common = dict(backbone_config={"resolution": res, "patch": 1, "channels": [32, 64, 128]}, window=window,
+                  batch=2, steps=100000, lr=1e-3, warmup=50, ema=0.99, sample_every=0, checkpoint_every=10**9,
+                  max_minutes=minutes, sample_steps=20)
+    runs = {}
+    for objective in ("flow", "regression"):
+        cfg = DTGConfig(objective=objective, **common)
+        cfg.steps = 100000
+        result = train_dtg(caps[:2], workdir / objective, cfg, body=body, resume=False)
+        runs[objective] = {"steps": result.step, "seconds": result.seconds,
+                           "final_loss": statistics.mean(result.losses[-20:])}
+    held = load_sequence(caps[2], body, res)
+    regions = body_part_regions(body, res)
+    T = len(held)
+    out = {}
+    for objective in ("flow", "regression"):
+        model, cfg = load_run(workdir / objective)
+        video = generate(model, held.identity[None], held.identity_normal[None], held.normals[None], steps=20,
+                         window=window, overlap=4, shared_noise=cfg.shared_noise,
+                         regression=objective == "regression")[0]
+        out[objective] = dynamics_report(video, held.color, held.identity, regions)
+    static = held.identity[None].expand(T, -1, -1, -1)
+    out["static_identity"] = dynamics_report(static, held.color, held.identity, regions)
+    return {"synth_seconds": synth_s, "train": runs, "held_out_motion": "+".join(HELD_OUT),
+            "train_motions": ["+".join(m) for m in TRAIN_MOTIONS], "frames": frames, "resolution": res,
+            "metrics": out}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=4.0, help="training minutes per model")
+    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument("--skip-quality", action="store_true")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
+    result = {"cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+              "load_average": os.getloadavg()[0], "step_time": step_time(args.repeats)}
+    st = result["step_time"]
+    print(f"tiny step ({st['resolution']}², {st['window']} frames × batch {st['batch']}, {st['params']} params): "
+          f"median {st['median_s']:.2f} s (min {st['min_s']:.2f}, max {st['max_s']:.2f})")
+    if not args.skip_quality:
+        with tempfile.TemporaryDirectory() as tmp:
+            result["quality"] = quality(args.minutes, args.frames, args.workdir or Path(tmp))
+        print(f"{'model':18s} {'energy×':>8s} {'flicker×':>8s} {'corr':>6s} {'KID':>8s}")
+        for name, m in result["quality"]["metrics"].items():
+            print(f"{name:18s} {m['energy_ratio']:8.2f} {m['flicker_ratio']:8.2f} "
+                  f"{m['region_correlation']:6.2f} {m['kid']:8.4f}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    from dynahuman_tools.io import write_json
+
+    write_json(RESULTS, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
