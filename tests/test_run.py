@@ -250,7 +250,10 @@ def test_process_pool_interrupt_stops_workers(dataset):
 
 
 POOL_RUN = textwrap.dedent("""
-    import functools, sys
+    import functools, signal, sys
+    # A shell runs background jobs with SIGINT ignored, and Python then keeps it ignored;
+    # a terminal's Ctrl-C is what this test simulates, so restore Python's handler.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.path.insert(0, sys.argv[2])
     from test_run import square_unit
     from dynahuman_tools.dataset import Dataset
