@@ -19,11 +19,14 @@ def track(
     chunk_overlap: int = typer.Option(20, help="Overlap of neighbouring step-3 chunks (frames)."),
     min_confidence: float = typer.Option(0.2, help="Markers below this confidence are interpolated."),
     workers: int = typer.Option(1, help="Worker processes for the per-frame and per-chunk steps."),
+    overlay: bool = typer.Option(False, "--overlay", help="Draw the fitted body over the photos (track/overlay/)."),
+    overlay_cameras: str = typer.Option(None, help="Cameras for --overlay, comma-separated (default all)."),
+    overlay_frames: str = typer.Option(None, help="Frames for --overlay, e.g. 0:60:10 (default all)."),
 ) -> None:
     """Fit the body model to the markers and point clouds; write track/body.npz and
     track/residuals.png.
 
-    Example:  dyna track data/subject01 --workers 2
+    Example:  dyna track data/subject01 --workers 2 --overlay --overlay-cameras cam00,cam08
     """
     from dynahuman_tools.dataset import Dataset
     from dynahuman_tools.track import TrackConfig
@@ -48,6 +51,14 @@ def track(
         f"{summary['frames_markers_interpolated']} frame(s) with interpolated markers, "
         f"{summary['frames_without_points']} without a point cloud"
     )
+    if overlay:
+        from dynahuman_tools.track.overlay import write_track_overlays
+
+        written = write_track_overlays(
+            ds, frames=parse_frames(overlay_frames, ds.frames), body_model_path=body_model_path,
+            cameras=None if overlay_cameras is None else overlay_cameras.split(","),
+        )
+        console.print(f"wrote {len(written)} overlay image(s) to {ds.stage_dir('track') / 'overlay'}")
 
 
 def register(app: typer.Typer) -> None:

@@ -325,3 +325,30 @@ def test_smplx_backend_run_completes_on_the_test_model(synth_test_dataset, smplx
     result = read_track_result(root / "track" / "body.npz")
     assert result.body_model == "smplx" and result.pose.shape[0] == len(ds.frames)
     assert np.isfinite(result.pose).all() and np.isfinite(result.transl).all()
+
+
+def test_track_overlay_draws_the_body_over_the_photos(synth_test_dataset, tmp_path):
+    import shutil
+
+    import cv2
+
+    from dynahuman_tools.markers.stage import MarkersConfig, run_markers
+    from dynahuman_tools.track import track
+    from dynahuman_tools.track.overlay import write_track_overlays
+
+    root = tmp_path / "ds"
+    shutil.copytree(synth_test_dataset, root)
+    ds = Dataset.open(root)
+    run_markers(ds, MarkersConfig(detector="gt"), progress=False)
+    assert track(Dataset.open(root), progress=False).ok
+    cam, frame = ds.camera_names[0], ds.frames[0]
+    written = write_track_overlays(Dataset.open(root), frames=[frame], cameras=[cam])
+    assert written == [root / "track" / "overlay" / cam / f"{frame:06d}.jpg"]
+    drawn = cv2.imread(str(written[0]))[..., ::-1].astype(int)
+    photo = ds.read_image(cam, frame).astype(int)
+    changed = np.abs(drawn - photo).max(axis=-1) > 40
+    mask = ds.read_mask(cam, frame)
+    # the drawing covers the person, not the background
+    assert changed[mask].mean() > 0.5 and changed[~mask].mean() < 0.05
+    with pytest.raises(StageError, match="not in the dataset"):
+        write_track_overlays(Dataset.open(root), cameras=["nope"])

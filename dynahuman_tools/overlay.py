@@ -1,4 +1,4 @@
-"""Fitted meshes drawn over the photos: `deform/overlay/<cam>/%06d.jpg`.
+"""Fitted meshes drawn over the photos: `<stage>/overlay/<cam>/%06d.jpg` (track, deform).
 
 The mesh is rasterized into the camera (pinhole: lens distortion is ignored, which on
 typical captures moves the drawing by well under a pixel near the image centre), shaded

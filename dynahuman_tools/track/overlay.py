@@ -1,0 +1,35 @@
+"""`dyna track --overlay`: the tracked body drawn over the photos, `track/overlay/<cam>/%06d.jpg`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dynahuman_tools.body import load_body_model
+from dynahuman_tools.dataset import Dataset
+from dynahuman_tools.errors import StageError
+from dynahuman_tools.overlay import write_overlays
+from dynahuman_tools.track.evaluate import posed_bodies
+from dynahuman_tools.track.io import BODY_FILE, read_track_result
+
+
+def write_track_overlays(
+    dataset: Dataset,
+    *,
+    frames: list[int] | None = None,
+    cameras: list[str] | None = None,
+    body_model_path: str | Path | None = None,
+) -> list[Path]:
+    """Overlay JPEGs of the tracked body for `frames` (default all tracked) × `cameras`."""
+    result = read_track_result(dataset.root / BODY_FILE)
+    body = load_body_model(result.body_model, body_model_path or result.body_model_path or None)
+    tracked = [int(f) for f in result.frames]
+    chosen = tracked if frames is None else [f for f in frames if f in set(tracked)]
+    if not chosen:
+        raise StageError(f"none of the frames {frames} is tracked", path=dataset.root / BODY_FILE,
+                         fix="pick frames of `track/body.npz`, or run `dyna track` on them")
+    rows = np.array([result.frame_index(f) for f in chosen])
+    vertices = np.concatenate([out.vertices.numpy() for _, out in
+                               posed_bodies(body, result.shape, result.pose[rows], result.transl[rows])])
+    return write_overlays(dataset, chosen, vertices, body.faces.numpy(), cameras, stage="track")
