@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import OpenEXR
+import torch
 
 from dynahuman_tools.errors import DynaError
 from dynahuman_tools.io import atomic_path
@@ -85,11 +86,29 @@ def read_exr(path: str | Path, layers: Iterable[str] | None = None) -> dict[str,
             fix="re-run the stage that writes this file, or ask for one of the layers it holds",
         )
     return {
-        name: np.stack(
-            [pixels[_channel_name(name, c)].astype(np.float32) for c in available[name]], -1
-        )
+        name: _as_float32(np.stack([pixels[_channel_name(name, c)] for c in available[name]], -1))
         for name in wanted
     }
+
+
+def read_exr_planes(path: str | Path, layers: Iterable[str]) -> np.ndarray:
+    """The channels of `layers`, in order, as one float32 [C, H, W] array.
+
+    The layout texture readers want (channel planes stacked before the one conversion to
+    float32), which keeps a texture video's reads near the decoder's speed.
+    """
+    header, pixels = _read(path, header_only=False)
+    available = _layer_channels(pixels, header.get(CHANNEL_ORDER_ATTRIBUTE))
+    layers = list(layers)
+    missing = [name for name in layers if name not in available]
+    if missing:
+        raise DynaError(
+            f"EXR has no layer(s) {missing}; it holds {sorted(available)}",
+            path=path,
+            fix="re-run the stage that writes this file, or ask for one of the layers it holds",
+        )
+    names = [_channel_name(layer, c) for layer in layers for c in available[layer]]
+    return _as_float32(np.stack([pixels[name] for name in names]))
 
 
 def read_exr_attributes(path: str | Path) -> dict[str, str]:
@@ -134,6 +153,14 @@ def _channels(layers: Mapping[str, Layer], dtype: type) -> tuple[dict[str, np.nd
             channels[_channel_name(name, c)] = np.ascontiguousarray(array[..., k], dtype)
         order.append(f"{name}={','.join(names)}")
     return channels, ";".join(order)
+
+
+def _as_float32(array: np.ndarray) -> np.ndarray:
+    """float32 copy of decoded pixels; half goes through torch, whose vectorised conversion
+    is ~10× numpy's `astype` (the conversion otherwise costs more than the decode)."""
+    if array.dtype == np.float16:
+        return torch.from_numpy(np.ascontiguousarray(array)).float().numpy()
+    return array.astype(np.float32)
 
 
 def _channel_name(layer: str, channel: str) -> str:

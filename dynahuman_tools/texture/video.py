@@ -29,7 +29,7 @@ import torch
 
 from dynahuman_tools.errors import DynaError
 from dynahuman_tools.io import write_bytes, write_json
-from dynahuman_tools.texture.exr import read_exr
+from dynahuman_tools.texture.exr import read_exr_planes
 
 INDEX = "index.json"
 VALID = "valid.png"
@@ -233,13 +233,12 @@ class TextureVideo:
         return self._decode(self.index.frame_path(self.folder, self.frames[i]))
 
     def _decode(self, path: Path) -> torch.Tensor:
-        layers = read_exr(path, self.layers)
-        image = np.concatenate([layers[name] for name in self.layers], -1)
+        planes = read_exr_planes(path, self.layers)
         R = self.index.resolution
-        if image.shape[:2] != (R, R):
-            raise DynaError(f"texture is {image.shape[1]}x{image.shape[0]}, the index says {R}²",
+        if planes.shape[1:] != (R, R):
+            raise DynaError(f"texture is {planes.shape[2]}x{planes.shape[1]}, the index says {R}²",
                             path=path, fix=_EMBED_FIX)
-        return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+        return torch.from_numpy(planes)
 
     def _take(self, i: int) -> Future:
         with self._lock:
