@@ -8,10 +8,19 @@ Run folder:
     ema.safetensors      EMA of the trainable tensors (tiny: all; Wan: LoRA + patch embedding)
     metrics.jsonl        one JSON line per logged step: step, loss, lr, seconds
     samples/step_%06d.mp4  generated | ground truth on a fixed window, every `sample_every` steps
+
+Under `torchrun --nproc-per-node N` (see `avatardyn_models.distributed`) `batch` is per rank
+and the global batch is N × batch. All ranks draw the whole global batch (windows, noise,
+σ) from the same generators and each keeps its slice, so N ranks × batch b train the same
+run as one process with batch N·b (up to float summation order), and a checkpoint resumes
+on any N with the same trajectory as long as N × batch stays the same (with another global
+batch it continues the same streams, drawn in different-sized batches). Rank 0 writes every
+file. The price: each rank assembles (not encodes) the global batch's windows.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -20,7 +29,17 @@ from pathlib import Path
 
 import torch
 from safetensors.torch import load_file, save_file
+from torch import nn
 
+from avatardyn_models.distributed import (
+    DistInfo,
+    all_reduce_mean,
+    any_rank,
+    barrier,
+    init_distributed,
+    shard,
+    wrap_ddp,
+)
 from avatardyn_models.dtg.backbones import Backbone, build_backbone
 from avatardyn_models.dtg.data import Batch, TextureSequence, WindowSampler, load_sequence
 from avatardyn_models.dtg.flow import flow_loss, frame_noise, noisy_sample, sample_sigmas
@@ -102,8 +121,23 @@ class EMA:
             self.shadow[k].mul_(d).add_(v.detach().float(), alpha=1 - d)
 
 
-def step_loss(backbone: Backbone, batch: Batch, config: DTGConfig, generator: torch.Generator) -> torch.Tensor:
-    """The flow (or regression) loss of one batch, weighted to the valid texels."""
+class Velocity(nn.Module):
+    """`backbone.velocity` as a module's forward, the call DDP wraps to sync gradients."""
+
+    def __init__(self, backbone: Backbone):
+        super().__init__()
+        self.backbone = backbone
+
+    def forward(self, latents: torch.Tensor, sigma: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        return self.backbone.velocity(latents, sigma, cond)
+
+
+def step_loss(backbone: Backbone, batch: Batch, config: DTGConfig, generator: torch.Generator, *,
+              info: DistInfo = DistInfo(), velocity: nn.Module | None = None) -> torch.Tensor:
+    """The flow (or regression) loss of one batch, weighted to the valid texels.
+
+    info: the batch is this rank's share of a global batch of world_size × B; noise and σ
+    are drawn for the global batch and sliced alike. velocity: the (DDP-wrapped) forward."""
     with torch.no_grad():
         z0 = backbone.encode(batch.color, batch.identity)
         cond = backbone.condition(batch.identity, batch.identity_normal, batch.normals)
@@ -112,11 +146,13 @@ def step_loss(backbone: Backbone, batch: Batch, config: DTGConfig, generator: to
     if config.objective == "regression":
         noise, sigma = torch.zeros_like(z0), torch.ones(B)
     else:
-        noise = frame_noise(tuple(z0.shape), shared=config.shared_noise, generator=generator).to(z0)
-        sigma = sample_sigmas(B, mode=config.sigma_mode, mean=config.sigma_mean, std=config.sigma_std,
-                              shift=config.sigma_shift, generator=generator)
+        total = B * info.world_size
+        noise = shard(frame_noise((total, *z0.shape[1:]), shared=config.shared_noise,
+                                  generator=generator), info).to(z0)
+        sigma = shard(sample_sigmas(total, mode=config.sigma_mode, mean=config.sigma_mean,
+                                    std=config.sigma_std, shift=config.sigma_shift, generator=generator), info)
     sigma = sigma.to(z0.device)
-    v = backbone.velocity(noisy_sample(z0, noise, sigma), sigma, cond)
+    v = (velocity or backbone.velocity)(noisy_sample(z0, noise, sigma), sigma, cond)
     return flow_loss(v, z0, noise, weight)
 
 
@@ -152,7 +188,15 @@ def _load_checkpoint(path: Path) -> dict:
 
 
 def _save(run: Path, backbone: Backbone, ema: EMA, opt, step: int, sampler: WindowSampler,
-          generator: torch.Generator) -> None:
+          generator: torch.Generator, info: DistInfo = DistInfo()) -> None:
+    """Rank 0 writes (the generators are the same on every rank); all ranks wait for it."""
+    if info.is_main:
+        _write_checkpoint(run, backbone, ema, opt, step, sampler, generator)
+    barrier()
+
+
+def _write_checkpoint(run: Path, backbone: Backbone, ema: EMA, opt, step: int, sampler: WindowSampler,
+                      generator: torch.Generator) -> None:
     state = {"model": {k: v.detach().cpu() for k, v in backbone.trainable_state_dict().items()},
              "ema": ema.shadow, "optimizer": opt.state_dict(), "step": step,
              "sampler_rng": sampler.state(), "noise_rng": generator.get_state()}
@@ -181,16 +225,18 @@ def train_dtg(data: list[str | Path], run: str | Path, config: DTGConfig, *, bod
     """Train (or resume) a DTG run on texture-video sources (see `data.resolve_source`).
 
     until: stop after this step (the schedule still spans `config.steps`), e.g. to split
-    a run over several sessions; log: called with each metrics line."""
+    a run over several sessions; log: called with each metrics line (rank 0 only)."""
     from dynahuman_tools.body import load_body_model
 
+    info = init_distributed(config.device)
     run = Path(run)
     run.mkdir(parents=True, exist_ok=True)
     body = body or load_body_model("anny")
     sequences = [load_sequence(p, body, working_resolution(config)) for p in data]
-    backbone = build_from_config(config, sequences).to(config.device)
+    backbone = build_from_config(config, sequences).to(info.device)
     backbone.check_frames(config.window)
-    write_json(run / "config.json", asdict(config))
+    if info.is_main:
+        write_json(run / "config.json", asdict(config))
     params = [p for p in backbone.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
     sampler = WindowSampler(sequences, config.window, jitter=config.jitter, seed=config.seed)
@@ -205,23 +251,25 @@ def train_dtg(data: list[str | Path], run: str | Path, config: DTGConfig, *, bod
         step = int(ckpt["step"])
         sampler.set_state(ckpt["sampler_rng"])
         generator.set_state(ckpt["noise_rng"])
+    velocity = wrap_ddp(Velocity(backbone), info)
     start, losses = time.perf_counter(), []
     backbone.train()
-    with open(run / "metrics.jsonl", "a", encoding="utf-8") as metrics:
+    with _metrics_file(run, info) as metrics:
         while step < min(config.steps, until or config.steps):
-            if config.max_minutes is not None and time.perf_counter() - start > 60 * config.max_minutes:
+            if any_rank(config.max_minutes is not None and time.perf_counter() - start > 60 * config.max_minutes):
                 break
             for group in opt.param_groups:
                 group["lr"] = _lr(config, step)
-            loss = step_loss(backbone, _to(sampler.sample(config.batch), config.device), config, generator)
+            batch = _shard_batch(sampler.sample(config.batch * info.world_size), info)
+            loss = step_loss(backbone, _to(batch, info.device), config, generator, info=info, velocity=velocity)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
             opt.step()
             step += 1
             ema.update(backbone.trainable_state_dict(), step)
-            losses.append(loss.item())
-            if step % config.log_every == 0 or step == config.steps:
+            losses.append(all_reduce_mean(loss.detach()).item())
+            if info.is_main and (step % config.log_every == 0 or step == config.steps):
                 line = {"step": step, "loss": sum(losses[-config.log_every:]) / len(losses[-config.log_every:]),
                         "lr": _lr(config, step - 1), "seconds": round(time.perf_counter() - start, 2)}
                 metrics.write(json.dumps(line) + "\n")
@@ -229,14 +277,22 @@ def train_dtg(data: list[str | Path], run: str | Path, config: DTGConfig, *, bod
                 if log:
                     log(line)
             if step % config.checkpoint_every == 0:
-                _save(run, backbone, ema, opt, step, sampler, generator)
-            if config.sample_every and step % config.sample_every == 0:
+                _save(run, backbone, ema, opt, step, sampler, generator, info)
+            if info.is_main and config.sample_every and step % config.sample_every == 0:
                 backbone.eval()
                 _preview(run, backbone, ema, sequences[0], config, step)
                 backbone.train()
-    _save(run, backbone, ema, opt, step, sampler, generator)
+    _save(run, backbone, ema, opt, step, sampler, generator, info)
     return TrainResult(run, step, losses, time.perf_counter() - start)
 
 
-def _to(batch: Batch, device: str) -> Batch:
+def _metrics_file(run: Path, info: DistInfo):
+    return open(run / "metrics.jsonl", "a", encoding="utf-8") if info.is_main else contextlib.nullcontext()
+
+
+def _shard_batch(batch: Batch, info: DistInfo) -> Batch:
+    return Batch(*(shard(getattr(batch, f), info) for f in Batch.__dataclass_fields__))
+
+
+def _to(batch: Batch, device: str | torch.device) -> Batch:
     return Batch(*(getattr(batch, f).to(device) for f in Batch.__dataclass_fields__))

@@ -18,6 +18,16 @@ Run folder `runs/<name>/`:
 
 A non-finite loss stops training before the optimizer touches the weights, naming the
 step and the batch; checkpoints already written stay as they are.
+
+Under `torchrun --nproc-per-node N` (see `avatardyn_models.distributed`) each rank trains
+on its own frame per step (global batch N frames, gradients averaged by DDP); rank r
+samples from a generator seeded with `rank_seed(seed, r)` (rank 0: `seed`, so one process
+is the run it always was). Rank 0 logs, validates and writes every file; a checkpoint
+holds every rank's generator. Resuming on the same N continues every stream exactly; on
+another N, ranks the checkpoint has continue theirs and new ranks start fresh streams
+seeded from (seed, rank, step) — weights, optimizer and rank 0's stream carry over, but
+the run then differs from the one that would have continued on N ranks (another global
+batch: same lr, other frames).
 """
 
 from __future__ import annotations
@@ -34,6 +44,17 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
+from avatardyn_models.distributed import (
+    DistInfo,
+    all_gather,
+    all_reduce_mean,
+    any_rank,
+    barrier,
+    init_distributed,
+    rank_seed,
+    unwrap,
+    wrap_ddp,
+)
 from avatardyn_models.gaussians import render
 from dynahuman_tools.errors import DynaError, StageError
 from dynahuman_tools.io import atomic_path, write_bytes, write_json, write_text
@@ -105,8 +126,8 @@ class StepOutput:
 def decode(model: GGDecoder, texels: TexelGaussians, x: Tensor, vertices: Tensor,
            transforms: Tensor) -> tuple[TexelParams, list]:
     """Decoder input x [B,6,R,R] on posed bodies (vertices [B,V,3], transforms [B,J,4,4])
-    → (per-texel params, one `Gaussians` per frame)."""
-    params = model.texel_params(model(x), x, texels)
+    → (per-texel params, one `Gaussians` per frame). model may be DDP-wrapped."""
+    params = unwrap(model).texel_params(model(x), x, texels)
     return params, texels.build(params, vertices, transforms)
 
 
@@ -126,7 +147,7 @@ def step_loss(model: GGDecoder, texels: TexelGaussians, sample: FrameSample, bac
     params, pred = render_sample(model, texels, sample, background, config.backend)
     target = sample.views.target(background)
     terms = {"l1": l1(pred, target), "ssim": 1.0 - ssim(pred, target),
-             "reg": offset_regularizer(params.offset, model.config.offset_scale)}
+             "reg": offset_regularizer(params.offset, unwrap(model).config.offset_scale)}
     loss = config.lambda_l1 * terms["l1"] + config.lambda_ssim * terms["ssim"] + config.lambda_reg * terms["reg"]
     if idmrf.enabled:
         terms["idmrf"] = idmrf(pred, target)
@@ -150,6 +171,7 @@ def train_ggd(sources: list[GGDSource], model_config: GGDConfig, config: TrainCo
     otherwise). resume: continue from `latest.json` (the checkpoint's config must match);
     init_weights: a decoder checkpoint folder to start from (same config).
     """
+    info = init_distributed()
     data = GGDData(sources, resolution=model_config.resolution, kind=model_config.input,
                    views=config.views, val_cameras=config.val_cameras,
                    image_scale=config.image_scale, val_frame_step=config.val_frame_step)
@@ -167,27 +189,30 @@ def train_ggd(sources: list[GGDSource], model_config: GGDConfig, config: TrainCo
     if init_weights is not None:
         model.load_state_dict(GGDecoder.from_pretrained(init_weights, expect=model_config).state_dict())
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    generator = torch.Generator().manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(rank_seed(config.seed, info.rank))
     idmrf = IDMRFLoss.from_weights(config.vgg19_weights)
 
     start, elapsed, records = 0, 0.0, []
     if resume and latest is not None:
-        start, elapsed = _load_checkpoint(run_dir / latest[1], model, optimizer, generator, model_config)
+        start, elapsed = _load_checkpoint(run_dir / latest[1], model, optimizer, generator, model_config, info)
         records = [r for r in _read_metrics(run_dir) if r["step"] <= start]
-    write_json(run_dir / "run.json", {"model": model_config.to_dict(), "train": asdict(config),
-                                      "sources": [_describe_source(s) for s in sources]})
-    validation = data.validation()
+    net = wrap_ddp(model, info)
+    main = info.is_main
+    if main:
+        write_json(run_dir / "run.json", {"model": model_config.to_dict(), "train": asdict(config),
+                                          "sources": [_describe_source(s) for s in sources]})
+    validation = data.validation() if main else []
     wall0, seconds = time.perf_counter(), elapsed  # seconds: time spent in steps, cumulative
     last_loss, checkpoint, val_metrics, step = None, None, {}, start
-    bar = _Bar(progress, config.steps, start)
+    bar = _Bar(progress and main, config.steps, start)
     try:
         for step in range(start + 1, config.steps + 1):
             t_step = time.perf_counter()
             sample = data.sample(generator)
             background = _background(config.background, len(sample.views.names), generator)
-            model.train()
-            out = step_loss(model, texels, sample, background, config, idmrf)
-            last_loss = float(out.loss.detach())
+            net.train()
+            out = step_loss(net, texels, sample, background, config, idmrf)
+            last_loss = float(all_reduce_mean(out.loss.detach()))  # every rank stops on a bad one
             if not math.isfinite(last_loss):
                 raise _non_finite(last_loss, step, sample, run_dir)
             optimizer.zero_grad(set_to_none=True)
@@ -197,24 +222,27 @@ def train_ggd(sources: list[GGDSource], model_config: GGDConfig, config: TrainCo
             if step % config.log_every == 0 or step == start + 1:
                 records.append({"kind": "train", "step": step, "loss": last_loss, **out.terms,
                                 "seconds": round(seconds, 3)})
-            over_time = config.max_seconds is not None and seconds >= config.max_seconds
+            over_time = any_rank(config.max_seconds is not None and seconds >= config.max_seconds)
             final = step == config.steps or over_time
-            if step % config.val_every == 0 or final:
+            if main and (step % config.val_every == 0 or final):
                 val_metrics = _validate(model, texels, validation, config, run_dir / "val" / f"{step:08d}")
                 if val_metrics:
                     records.append({"kind": "val", "step": step, **val_metrics})
             if step % config.checkpoint_every == 0 or final:
-                checkpoint = _save_checkpoint(run_dir, step, seconds, model, optimizer, generator)
-                _write_metrics(run_dir, records)
-                _plot(run_dir, records)
+                checkpoint = _save_checkpoint(run_dir, step, seconds, model, optimizer, generator, info)
+                if main:
+                    _write_metrics(run_dir, records)
+                    _plot(run_dir, records)
             bar.advance(last_loss)
             if over_time:
                 break
     finally:
         bar.close()
-        if records:
+        if records and main:
             _write_metrics(run_dir, records)
-    model.save_pretrained(run_dir / "final")
+    if main:
+        model.save_pretrained(run_dir / "final")
+    barrier()
     return TrainResult(run_dir, step, seconds, start if resume and latest else None, last_loss,
                        val_metrics, checkpoint, idmrf.enabled, time.perf_counter() - wall0)
 
@@ -287,23 +315,33 @@ def _latest(run_dir: Path) -> tuple[int, str] | None:
 
 
 def _save_checkpoint(run_dir: Path, step: int, seconds: float, model: GGDecoder,
-                     optimizer: torch.optim.Optimizer, generator: torch.Generator) -> Path:
+                     optimizer: torch.optim.Optimizer, generator: torch.Generator,
+                     info: DistInfo = DistInfo()) -> Path:
+    """Rank 0 writes the checkpoint (with every rank's generator), then all ranks wait."""
     rel = f"checkpoints/{step:08d}"
     folder = run_dir / rel
-    model.save_pretrained(folder)
-    tensors, meta = _optimizer_to_tensors(optimizer)
-    with atomic_path(folder / "optimizer.safetensors") as tmp:
-        save_file(tensors, str(tmp))
-    write_json(folder / "optimizer.json", meta)
-    with atomic_path(folder / "rng.safetensors") as tmp:
-        save_file({"generator": generator.get_state(), "torch": torch.get_rng_state()}, str(tmp))
-    write_json(folder / "state.json", {"step": step, "seconds": seconds})
-    write_json(run_dir / "latest.json", {"step": step, "path": rel})
+    states = all_gather(generator.get_state())
+    if info.is_main:
+        model.save_pretrained(folder)
+        tensors, meta = _optimizer_to_tensors(optimizer)
+        with atomic_path(folder / "optimizer.safetensors") as tmp:
+            save_file(tensors, str(tmp))
+        write_json(folder / "optimizer.json", meta)
+        rng = {"generator": states[0], "torch": torch.get_rng_state()}
+        rng.update({f"generator.{r}": s for r, s in enumerate(states) if r > 0})
+        with atomic_path(folder / "rng.safetensors") as tmp:
+            save_file(rng, str(tmp))
+        write_json(folder / "state.json", {"step": step, "seconds": seconds})
+        write_json(run_dir / "latest.json", {"step": step, "path": rel})
+    barrier()
     return folder
 
 
 def _load_checkpoint(folder: Path, model: GGDecoder, optimizer: torch.optim.Optimizer,
-                     generator: torch.Generator, expect: GGDConfig) -> tuple[int, float]:
+                     generator: torch.Generator, expect: GGDConfig,
+                     info: DistInfo = DistInfo()) -> tuple[int, float]:
+    """Restore the weights, optimizer and this rank's generator (a rank the checkpoint
+    has no generator for seeds a fresh one from (seed, rank, step))."""
     loaded = GGDecoder.from_pretrained(folder, expect=expect)
     model.load_state_dict(loaded.state_dict())
     missing = [n for n in ("optimizer.safetensors", "optimizer.json", "rng.safetensors", "state.json")
@@ -314,9 +352,13 @@ def _load_checkpoint(folder: Path, model: GGDecoder, optimizer: torch.optim.Opti
     meta = json.loads((folder / "optimizer.json").read_text(encoding="utf-8"))
     optimizer.load_state_dict(_optimizer_from_tensors(load_file(str(folder / "optimizer.safetensors")), meta))
     rng = load_file(str(folder / "rng.safetensors"))
-    generator.set_state(rng["generator"])
-    torch.set_rng_state(rng["torch"])
     state = json.loads((folder / "state.json").read_text(encoding="utf-8"))
+    key = "generator" if info.rank == 0 else f"generator.{info.rank}"
+    if key in rng:
+        generator.set_state(rng[key])
+    else:
+        generator.manual_seed(rank_seed(generator.initial_seed(), info.rank, int(state["step"])))
+    torch.set_rng_state(rng["torch"])
     return int(state["step"]), float(state["seconds"])
 
 
