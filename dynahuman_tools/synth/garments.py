@@ -129,8 +129,8 @@ class Fabric:
 
     def albedo(self, p: np.ndarray, noise: ValueNoise) -> np.ndarray:
         """[N, 3] canonical points → [N, 3] linear albedo."""
-        def soft(x):  # anti-aliased square wave from a sine, edges ~4% of a period
-            return np.clip(0.5 + 3.0 * x, 0.0, 1.0)
+        def soft(x):  # square wave from a sine with edges ~15% of a period: printed fabric
+            return np.clip(0.5 + 1.2 * x, 0.0, 1.0)  # edges are soft, and a 256² texture resolves them
 
         u = p[:, 2] + self.tilt * p[:, 0]
         if self.pattern == "stripes":
@@ -145,7 +145,9 @@ class Fabric:
             mix = np.clip((0.3 - r) / 0.06, 0.0, 1.0)
         else:
             mix = np.clip((noise.fbm(p, self.period) - 0.35) * 2.0, 0.0, 1.0)
-        weave = 0.88 + 0.24 * noise(p * 7.0, 0.05)
+        # weave: ±6% albedo variation with ~2.5 cm features — finer grain would sit below
+        # what a 384² dome capture resolves (a pixel spans ~8 mm of the body there)
+        weave = 0.94 + 0.12 * noise(p * 2.0, 0.05)
         return ((1 - mix)[:, None] * self.base + mix[:, None] * self.accent) * weave[:, None]
 
 
