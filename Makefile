@@ -3,7 +3,7 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.setup-done
-EXTRAS  ?= dev,smplx,diffusion,markers
+EXTRAS  ?= dev,smplx,diffusion,markers,ray
 export OMP_NUM_THREADS ?= 2
 
 .PHONY: setup test test-all demo bench lint clean

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -36,3 +39,30 @@ def report_stage(console: Console, name: str, report) -> None:
         console.print(f"  [red]{escape(unit)}[/]: {escape(reason)}", emoji=False)
     if report.failed:
         raise typer.Exit(1)
+
+
+EXECUTOR_HELP = "Where units run: local (process pool of --workers) or ray (a Ray cluster)."
+ADDRESS_HELP = "Ray cluster address for --executor ray, e.g. auto or ray://head:10001 (default: a local cluster of --workers CPUs)."
+
+
+@contextlib.contextmanager
+def cli_executor(executor: str, address: str | None, workers: int) -> Iterator[object | None]:
+    """`None` for `local` (the stage runs its own pool of `workers`), else a Ray executor,
+    closed on exit. The dataset must be on storage every Ray node mounts at the same path."""
+    from dynahuman_tools.run.executor import make_executor
+
+    if executor not in ("local", "ray"):
+        raise typer.BadParameter(f"--executor {executor!r}: choose local or ray")
+    if executor == "local":
+        if address is not None:
+            raise typer.BadParameter("--address needs --executor ray")
+        yield None
+        return
+    try:
+        chosen = make_executor("ray", workers=workers, address=address)
+    except ImportError:
+        raise typer.BadParameter("--executor ray needs Ray: pip install 'avatardynamizer[ray]'") from None
+    try:
+        yield chosen
+    finally:
+        chosen.close()

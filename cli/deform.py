@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import parse_frames, report_stage
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
 
 
 def deform(
@@ -24,6 +24,8 @@ def deform(
     temporal_weight: Annotated[float, typer.Option(min=0.0, help="Weight between neighbouring frames.")] = 1.0,
     frames: Annotated[str | None, typer.Option(help="Frames, e.g. 0:100 or 3,7,9 (default all tracked).")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes (one chunk each).")] = 1,
+    executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = "local",
+    address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
     overlay: Annotated[bool, typer.Option("--overlay", help="Write deform/overlay/<cam>/%06d.jpg.")] = False,
     overlay_cameras: Annotated[str | None, typer.Option(help="Cameras to overlay, e.g. cam00,cam03 "
                                                         "(default all).")] = None,
@@ -45,12 +47,13 @@ def deform(
                               smooth_weight=smooth_weight, temporal_weight=temporal_weight)
     except ValueError as e:
         raise DynaError(str(e), fix="choose --chunk-overlap between 1 and half of --chunk-frames") from None
-    result = run_deform(
-        ds, config, frames=parse_frames(frames, ds.frames), body_source=body_source,
-        body_model_path=body_model_path, workers=workers, overlay=overlay,
-        overlay_cameras=None if overlay_cameras is None else [c.strip() for c in overlay_cameras.split(",")],
-        overlay_frames=parse_frames(overlay_frames, ds.frames),
-    )
+    with cli_executor(executor, address, workers) as units_on:
+        result = run_deform(
+            ds, config, frames=parse_frames(frames, ds.frames), body_source=body_source,
+            body_model_path=body_model_path, workers=workers, executor=units_on, overlay=overlay,
+            overlay_cameras=None if overlay_cameras is None else [c.strip() for c in overlay_cameras.split(",")],
+            overlay_frames=parse_frames(overlay_frames, ds.frames),
+        )
     console = Console()
     s = result.summary
     if s:

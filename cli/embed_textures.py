@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import parse_frames, report_stage
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
 
 
 def embed_textures(
@@ -31,6 +31,8 @@ def embed_textures(
                                            "are down-weighted over this distance.")] = 3.0,
     frames: Annotated[str | None, typer.Option(help="Frames, e.g. 10:40:2 or 3,7,9 (default all).")] = None,
     workers: Annotated[int, typer.Option(help="Worker processes (one frame each).")] = 1,
+    executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = "local",
+    address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
     preview: Annotated[bool, typer.Option("--preview", help="Also write textures/preview.png "
                                           "(strip over time) and textures/preview.mp4.")] = False,
 ) -> None:
@@ -51,8 +53,9 @@ def embed_textures(
         solve=SolveConfig(damping=damping, iterations=iterations,
                           weights=SampleWeights(edge_px=edge_px)),
     )
-    result = run_embed_textures(ds, config, frames=parse_frames(frames, ds.frames),
-                                workers=workers, preview=preview)
+    with cli_executor(executor, address, workers) as units_on:
+        result = run_embed_textures(ds, config, frames=parse_frames(frames, ds.frames),
+                                    workers=workers, executor=units_on, preview=preview)
     console = Console()
     console.print(f"textures: {len(result.frames)} frames at {resolution}² → {result.folder}")
     if result.identity is not None:

@@ -8,6 +8,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor
+
 FORMATS_HELP = "easymocap, zju, colmap, actorshq, mvhumanpp, folders"
 
 
@@ -43,6 +45,8 @@ def ingest(
     up_axis: Annotated[str | None, typer.Option(
         help="World up axis, e.g. +z (default: from the source, or the axis the cameras agree on).")] = None,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+    executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = "local",
+    address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a different dataset in DATASET.")] = False,
 ) -> None:
     """Check a capture completely, then write images, masks and cameras into a dataset.
@@ -55,14 +59,15 @@ def ingest(
     from dynahuman_tools.ingest import empty_masks
     from dynahuman_tools.ingest import ingest as run
 
-    ds = run(
-        src, dataset, format=format, calib=calib, frames=frames,
-        cameras=[c.strip() for c in cameras.split(",") if c.strip()] if cameras else None,
-        allow_missing=allow_missing, resize=resize, undistort=undistort, jpeg_quality=jpeg_quality,
-        image_format=image_format, masks=masks, background_dir=background, chroma_key=chroma_key,
-        mask_threshold=mask_threshold,
-        subject=subject, fps=fps, up_axis=up_axis, workers=workers, overwrite=overwrite,
-    )
+    with cli_executor(executor, address, workers) as units_on:
+        ds = run(
+            src, dataset, format=format, calib=calib, frames=frames,
+            cameras=[c.strip() for c in cameras.split(",") if c.strip()] if cameras else None,
+            allow_missing=allow_missing, resize=resize, undistort=undistort, jpeg_quality=jpeg_quality,
+            image_format=image_format, masks=masks, background_dir=background, chroma_key=chroma_key,
+            mask_threshold=mask_threshold, subject=subject, fps=fps, up_axis=up_axis,
+            workers=workers, executor=units_on, overwrite=overwrite,
+        )
     console = Console()
     console.print(
         f"ingested {len(ds.camera_names)} cameras × {len(ds.frames)} frames into {ds.root} "

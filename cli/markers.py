@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import parse_frames, report_stage
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
 
 
 def markers(
@@ -27,6 +27,8 @@ def markers(
     frames: Annotated[str | None, typer.Option(help="Frames to process, e.g. 10:40:2 or 3,7,9 "
                                                "(default all).")] = None,
     workers: Annotated[int, typer.Option(help="Worker processes for detection.")] = 1,
+    executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = "local",
+    address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
     overlay: Annotated[bool, typer.Option("--overlay", help="Write markers/overlay/<cam>/%06d.jpg.")] = False,
     overlay_cameras: Annotated[str | None, typer.Option(help="Cameras to overlay, e.g. cam00,cam03 "
                                                         "(default all).")] = None,
@@ -46,11 +48,12 @@ def markers(
         gt_path=None if gt is None else str(gt), model_complexity=model_complexity,
         min_views=min_views, reproj_thresh=reproj_thresh,
     )
-    result = run_markers(
-        ds, config, frames=parse_frames(frames, ds.frames), workers=workers, overlay=overlay,
-        overlay_cameras=None if overlay_cameras is None else [c.strip() for c in overlay_cameras.split(",")],
-        overlay_frames=parse_frames(overlay_frames, ds.frames),
-    )
+    with cli_executor(executor, address, workers) as units_on:
+        result = run_markers(
+            ds, config, frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on,
+            overlay=overlay, overlay_frames=parse_frames(overlay_frames, ds.frames),
+            overlay_cameras=None if overlay_cameras is None else [c.strip() for c in overlay_cameras.split(",")],
+        )
     console = Console()
     summary = result.summary
     console.print(f"markers: {summary['markers_accepted']:.0%} of markers accepted over "

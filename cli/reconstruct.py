@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from cli.common import parse_frames, report_stage
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
 
 
 def reconstruct(
@@ -18,6 +18,8 @@ def reconstruct(
     mesh: bool = typer.Option(False, "--mesh", help="Also write a screened-Poisson mesh to recon/mesh/."),
     frames: str = typer.Option(None, help="Frames to process, e.g. 0:300:2 or 3,7,9 (default all)."),
     workers: int = typer.Option(1, help="Worker processes."),
+    executor: str = typer.Option("local", help=EXECUTOR_HELP),
+    address: str = typer.Option(None, help=ADDRESS_HELP),
 ) -> None:
     """Carve a visual hull per frame and write oriented, coloured points to recon/.
 
@@ -29,7 +31,8 @@ def reconstruct(
 
     ds = Dataset.open(dataset)
     config = ReconConfig(voxel=voxel, max_misses=max_misses, points=points, poisson_mesh=mesh)
-    report = run(ds, config, frames=parse_frames(frames, ds.frames), workers=workers)
+    with cli_executor(executor, address, workers) as units_on:
+        report = run(ds, config, frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on)
     report_stage(Console(), "reconstruct", report)
 
 

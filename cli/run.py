@@ -7,6 +7,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor
+
 
 def run(
     source: Path = typer.Argument(..., help="A capture folder (then give DATASET) or an existing dataset."),
@@ -18,6 +20,8 @@ def run(
     resolution: int = typer.Option(256, help="Texture resolution."),
     views: int = typer.Option(32, help="Cameras used per frame for texture embedding."),
     workers: int = typer.Option(1, help="Worker processes for per-frame stages."),
+    executor: str = typer.Option("local", help=EXECUTOR_HELP),
+    address: str = typer.Option(None, help=ADDRESS_HELP),
 ) -> None:
     """Ingest → reconstruct → markers → track → deform → embed-textures, skipping finished work.
 
@@ -29,7 +33,8 @@ def run(
     options = PipelineOptions(format=format, detector=detector, body=body,
                               body_model_path=None if body_model_path is None else str(body_model_path),
                               texture_resolution=resolution, views=views, workers=workers)
-    report = run_pipeline(source, dataset, options, console=console)
+    with cli_executor(executor, address, workers) as chosen:
+        report = run_pipeline(source, dataset, options, console=console, executor=chosen)
     for stage, seconds in report.seconds.items():
         console.print(f"  {stage:<16} {seconds:8.1f} s")
     for stage, failed in report.failed.items():

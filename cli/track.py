@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from cli.common import parse_frames, report_stage
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
 
 
 def track(
@@ -19,6 +19,8 @@ def track(
     chunk_overlap: int = typer.Option(20, help="Overlap of neighbouring step-3 chunks (frames)."),
     min_confidence: float = typer.Option(0.2, help="Markers below this confidence are interpolated."),
     workers: int = typer.Option(1, help="Worker processes for the per-frame and per-chunk steps."),
+    executor: str = typer.Option("local", help=EXECUTOR_HELP),
+    address: str = typer.Option(None, help=ADDRESS_HELP),
     overlay: bool = typer.Option(False, "--overlay", help="Draw the fitted body over the photos (track/overlay/)."),
     overlay_cameras: str = typer.Option(None, help="Cameras for --overlay, comma-separated (default all)."),
     overlay_frames: str = typer.Option(None, help="Frames for --overlay, e.g. 0:60:10 (default all)."),
@@ -39,8 +41,9 @@ def track(
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     console = Console()
-    report = run(ds, config, body=body, body_model_path=body_model_path,
-                 frames=parse_frames(frames, ds.frames), workers=workers)
+    with cli_executor(executor, address, workers) as units_on:
+        report = run(ds, config, body=body, body_model_path=body_model_path,
+                     frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on)
     for step, step_report in report.steps.items():
         report_stage(console, f"track {step}", step_report)
     summary = report.summary

@@ -181,7 +181,7 @@ LIGHT = DeformConfig(points_per_frame=8000, rounds=2, cg_iterations=30)
 
 
 @pytest.fixture(scope="module")
-def test_dataset(tmp_path_factory):
+def recon_dataset(tmp_path_factory):
     """A `dyna synth --preset test` capture ingested and reconstructed (6 frames, 4 cameras)."""
     from dynahuman_tools.ingest import ingest
     from dynahuman_tools.recon.frame import ReconConfig
@@ -195,7 +195,7 @@ def test_dataset(tmp_path_factory):
     return dataset
 
 
-def test_stage_run_on_a_test_capture(test_dataset, tmp_path):
+def test_stage_run_on_a_test_capture(recon_dataset, tmp_path):
     from dynahuman_tools.dataset import Dataset
     from dynahuman_tools.deform import (
         deformed_vertices,
@@ -204,8 +204,8 @@ def test_stage_run_on_a_test_capture(test_dataset, tmp_path):
         run_deform,
     )
 
-    dataset = Dataset.open(shutil.copytree(test_dataset.root, tmp_path / "ds"))
-    gt_cloth = np.load(test_dataset.source["path"] + "/gt/cloth.npz")["cloth"]
+    dataset = Dataset.open(shutil.copytree(recon_dataset.root, tmp_path / "ds"))
+    gt_cloth = np.load(recon_dataset.source["path"] + "/gt/cloth.npz")["cloth"]
     result = run_deform(dataset, LIGHT, body_source="gt", progress=False)
     assert result.report.ok and result.report.done == 1  # 6 frames < one chunk → one unit
     assert (dataset.root / "deform" / "chunks" / "000000-000005.npz").is_file()
@@ -230,11 +230,11 @@ def test_stage_run_on_a_test_capture(test_dataset, tmp_path):
     assert written[0].name == "000002.ply"
 
 
-def test_two_chunks_and_a_missing_cloud(test_dataset, tmp_path):
+def test_two_chunks_and_a_missing_cloud(recon_dataset, tmp_path):
     from dynahuman_tools.dataset import Dataset
     from dynahuman_tools.deform import read_cloth, run_deform
 
-    dataset = Dataset.open(shutil.copytree(test_dataset.root, tmp_path / "ds"))
+    dataset = Dataset.open(shutil.copytree(recon_dataset.root, tmp_path / "ds"))
     (dataset.root / "recon" / "000004.ply").unlink()
     config = replace(LIGHT, chunk_frames=4, chunk_overlap=2)
     result = run_deform(dataset, config, body_source="gt", progress=False, overlay=True,
@@ -253,11 +253,11 @@ def test_two_chunks_and_a_missing_cloud(test_dataset, tmp_path):
     assert [p.name for p in result.overlays] == ["000001.jpg"]
 
 
-def test_missing_inputs_name_the_file(test_dataset, tmp_path):
+def test_missing_inputs_name_the_file(recon_dataset, tmp_path):
     from dynahuman_tools.dataset import Dataset
     from dynahuman_tools.deform import run_deform
 
-    dataset = Dataset.open(shutil.copytree(test_dataset.root, tmp_path / "ds"))
+    dataset = Dataset.open(shutil.copytree(recon_dataset.root, tmp_path / "ds"))
     with pytest.raises(StageError, match="track/body.npz"):
         run_deform(dataset, body_source="track", progress=False)
     shutil.rmtree(dataset.root / "recon")

@@ -237,7 +237,7 @@ def _train_config(tmp_path, name, steps, **kw):
 
 
 @pytest.fixture(scope="module")
-def test_source(synth_test_capture, synth_test_dataset):
+def ggd_source(synth_test_capture, synth_test_dataset):
     return _source(synth_test_capture, synth_test_dataset)
 
 
@@ -247,21 +247,21 @@ def _quiet_train(*args, **kwargs):
         return train_ggd(*args, progress=False, **kwargs)
 
 
-def test_sampling_crops_and_static_input(test_source):
-    data = GGDData([test_source], resolution=R, views=2, val_cameras=1, image_scale=0.5)
-    train, val = data.splits[test_source.name]
+def test_sampling_crops_and_static_input(ggd_source):
+    data = GGDData([ggd_source], resolution=R, views=2, val_cameras=1, image_scale=0.5)
+    train, val = data.splits[ggd_source.name]
     assert len(train) == 3 and len(val) == 1 and not set(train) & set(val)
     sample = data.sample(torch.Generator().manual_seed(0))
     assert sample.input.shape == (6, R, R) and set(sample.views.names) <= set(train)
     s = sample.views.size
     assert sample.views.image.shape == (2, s, s, 3) and s <= 64
     assert sample.views.mask.sum() > 0.1 * s * s
-    static = GGDData([test_source], resolution=R, kind="static", views=2, val_cameras=1)
-    frame = test_source.frames[2]
+    static = GGDData([ggd_source], resolution=R, kind="static", views=2, val_cameras=1)
+    frame = ggd_source.frames[2]
     x_static = static.sources[0].decoder_input(frame, R, "static")
-    x_dynamic = test_source.decoder_input(frame, R, "dynamic")
+    x_dynamic = ggd_source.decoder_input(frame, R, "dynamic")
     torch.testing.assert_close(x_static[3:], x_dynamic[3:])
-    identity = downsample_texture(test_source.textures.identity(), test_source.textures.valid(), R)
+    identity = downsample_texture(ggd_source.textures.identity(), ggd_source.textures.valid(), R)
     torch.testing.assert_close(x_static[:3], identity[:3])
 
 
@@ -275,9 +275,9 @@ def test_dataset_mixing_weights(synth_test_capture, synth_test_dataset):
 
 
 # ---- training ----------------------------------------------------------------------------
-def test_training_reduces_loss_and_writes_run(tmp_path, test_source):
+def test_training_reduces_loss_and_writes_run(tmp_path, ggd_source):
     config = _train_config(tmp_path, "fit", steps=12, background="black")
-    result = _quiet_train([test_source], GGDConfig(**TINY), config)
+    result = _quiet_train([ggd_source], GGDConfig(**TINY), config)
     run = result.run_dir
     for name in ("run.json", "metrics.jsonl", "loss.png", "latest.json", "final/model.safetensors",
                  "checkpoints/00000012/optimizer.safetensors"):
@@ -288,7 +288,7 @@ def test_training_reduces_loss_and_writes_run(tmp_path, test_source):
     assert any(r["kind"] == "val" and r["val_psnr"] > 10 for r in records)
 
     # The same fixed batch, before and after training.
-    data = GGDData([test_source], resolution=R, views=2, val_cameras=1, image_scale=0.5)
+    data = GGDData([ggd_source], resolution=R, views=2, val_cameras=1, image_scale=0.5)
     sample = data.validation()[0]
     black = torch.zeros(len(sample.views.names), 3)
     torch.manual_seed(config.seed)
@@ -309,19 +309,19 @@ def data_texels(data):
     return TexelGaussians.for_body(data.body, data.resolution)
 
 
-def test_resume_reproduces_next_step_loss(tmp_path, test_source):
-    straight = _quiet_train([test_source], GGDConfig(**TINY), _train_config(tmp_path, "a", steps=4))
-    _quiet_train([test_source], GGDConfig(**TINY), _train_config(tmp_path, "b", steps=3))
-    resumed = _quiet_train([test_source], GGDConfig(**TINY), _train_config(tmp_path, "b", steps=4),
+def test_resume_reproduces_next_step_loss(tmp_path, ggd_source):
+    straight = _quiet_train([ggd_source], GGDConfig(**TINY), _train_config(tmp_path, "a", steps=4))
+    _quiet_train([ggd_source], GGDConfig(**TINY), _train_config(tmp_path, "b", steps=3))
+    resumed = _quiet_train([ggd_source], GGDConfig(**TINY), _train_config(tmp_path, "b", steps=4),
                            resume=True)
     assert resumed.resumed_from == 3
     assert resumed.last_loss == straight.last_loss  # bit for bit
 
     with pytest.raises(DynaError, match="--resume"):
-        _quiet_train([test_source], GGDConfig(**TINY), _train_config(tmp_path, "b", steps=5))
+        _quiet_train([ggd_source], GGDConfig(**TINY), _train_config(tmp_path, "b", steps=5))
     wider = GGDConfig(resolution=R, base_channels=16, channel_mults=[1, 2])
     with pytest.raises(DynaError, match="base_channels: checkpoint 32, expected 16"):
-        _quiet_train([test_source], wider, _train_config(tmp_path, "b", steps=5), resume=True)
+        _quiet_train([ggd_source], wider, _train_config(tmp_path, "b", steps=5), resume=True)
 
 
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path, synth_test_capture, synth_test_dataset):
@@ -346,7 +346,7 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path, synth_test_capt
 
 
 def test_static_baseline_trains_and_cli_renders(tmp_path, synth_test_capture, synth_test_dataset,
-                                                test_source):
+                                                ggd_source):
     from typer.testing import CliRunner
 
     from cli.main import app
@@ -372,4 +372,4 @@ def test_static_baseline_trains_and_cli_renders(tmp_path, synth_test_capture, sy
     assert sorted(p.name for p in (out / "cam00").iterdir()) == ["000000.png", "000003.png"]
     assert (out / "cam00.mp4").stat().st_size > 0
     g = read_ply(out / "ply" / "000003.ply")
-    assert len(g) == TexelGaussians.for_body(test_source.body, R).num_texels
+    assert len(g) == TexelGaussians.for_body(ggd_source.body, R).num_texels

@@ -415,11 +415,6 @@ def test_folders_layout_needs_a_calibration(tmp_path):
 
 
 def test_dyna_ingest_subprocess_reports_errors_in_one_line(tmp_path):
-    main = REPO / "cli" / "main.py"
-    text = main.read_text()
-    if any(not (REPO / "cli" / f"{m.split('.')[1]}.py").exists()
-           for m in text[text.index("COMMAND_MODULES"):text.index("]")].split('"')[1::2]):
-        pytest.skip("not every command module of cli/main.py exists yet")
     write_capture(tmp_path / "src", "easymocap")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     run = lambda *a: subprocess.run([sys.executable, "-m", "cli.main", "ingest", *map(str, a)],

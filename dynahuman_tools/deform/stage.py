@@ -40,10 +40,10 @@ from dynahuman_tools.deform.io import (
     write_cloth,
 )
 from dynahuman_tools.deform.laplacian import bilaplacian
-from dynahuman_tools.overlay import write_overlays
 from dynahuman_tools.deform.plots import plot_surface_error
 from dynahuman_tools.errors import StageError
 from dynahuman_tools.io import write_npz
+from dynahuman_tools.overlay import write_overlays
 from dynahuman_tools.run import StageReport, run_stage
 from dynahuman_tools.track.io import read_scan
 

@@ -144,7 +144,14 @@ class LocalExecutor:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-_EXECUTORS: dict[str, Callable[..., Executor]] = {"local": LocalExecutor}
+def _ray_executor(**kw) -> Executor:
+    """Imported on use: Ray is an optional extra (`pip install '.[ray]'`)."""
+    from dynahuman_tools.run.ray_executor import RayExecutor
+
+    return RayExecutor(**kw)
+
+
+_EXECUTORS: dict[str, Callable[..., Executor]] = {"local": LocalExecutor, "ray": _ray_executor}
 
 
 def register_executor(name: str, factory: Callable[..., Executor]) -> None:
@@ -153,7 +160,7 @@ def register_executor(name: str, factory: Callable[..., Executor]) -> None:
 
 
 def make_executor(name: str = "local", workers: int = 1, **kw) -> Executor:
-    """An executor by name (`local`, or one added with `register_executor`)."""
+    """An executor by name (`local`, `ray`, or one added with `register_executor`)."""
     if name not in _EXECUTORS:
         raise ValueError(f"unknown executor {name!r}; available: {', '.join(sorted(_EXECUTORS))}")
     return _EXECUTORS[name](workers=workers, **kw)

@@ -55,21 +55,22 @@ def _stage_failures(result) -> dict[str, str]:
     return {}
 
 
-def _stage_calls(options: PipelineOptions) -> dict[str, Callable[[Dataset], object]]:
+def _stage_calls(options: PipelineOptions, executor) -> dict[str, Callable[[Dataset], object]]:
     from dynahuman_tools.deform.stage import run_deform
     from dynahuman_tools.markers.stage import MarkersConfig, run_markers
     from dynahuman_tools.recon.stage import reconstruct
     from dynahuman_tools.texture.stage import EmbedConfig, run_embed_textures
     from dynahuman_tools.track.stage import track
 
-    w = options.workers
+    run = {"workers": options.workers, "executor": executor}
+    body_path = options.body_model_path
     return {
-        "reconstruct": lambda ds: reconstruct(ds, workers=w),
-        "markers": lambda ds: run_markers(ds, MarkersConfig(detector=options.detector), workers=w),
-        "track": lambda ds: track(ds, body=options.body, body_model_path=options.body_model_path, workers=w),
-        "deform": lambda ds: run_deform(ds, body_model_path=options.body_model_path, workers=w),
+        "reconstruct": lambda ds: reconstruct(ds, **run),
+        "markers": lambda ds: run_markers(ds, MarkersConfig(detector=options.detector), **run),
+        "track": lambda ds: track(ds, body=options.body, body_model_path=body_path, **run),
+        "deform": lambda ds: run_deform(ds, body_model_path=body_path, **run),
         "embed-textures": lambda ds: run_embed_textures(
-            ds, EmbedConfig(resolution=options.texture_resolution, views=options.views), workers=w
+            ds, EmbedConfig(resolution=options.texture_resolution, views=options.views), **run
         ),
     }
 
@@ -79,10 +80,13 @@ def run_pipeline(
     dataset: str | Path | None = None,
     options: PipelineOptions = PipelineOptions(),
     console: Console | None = None,
+    executor=None,
 ) -> PipelineReport:
     """Run every stage on `source` (a capture, ingested into `dataset`, or a dataset itself).
 
-    Returns the wall time per stage; stops at the first stage with failed units.
+    `executor`: one executor shared by all stages (e.g. a Ray cluster); default: each
+    stage's own local pool of `options.workers`. Returns the wall time per stage; stops
+    at the first stage with failed units.
     """
     from dynahuman_tools.ingest import ingest
 
@@ -96,9 +100,9 @@ def run_pipeline(
         )
     root = source if is_dataset else Path(dataset)
     report = PipelineReport(dataset=root)
-    calls = {} if is_dataset else {"ingest": lambda _: ingest(source, root, format=options.format,
-                                                              workers=options.workers)}
-    calls.update(_stage_calls(options))
+    calls = {} if is_dataset else {"ingest": lambda _: ingest(
+        source, root, format=options.format, workers=options.workers, executor=executor)}
+    calls.update(_stage_calls(options, executor))
     for index, name in enumerate(calls, start=1):
         console.rule(f"[bold]{index}/{len(calls)} {name}")
         start = time.perf_counter()
