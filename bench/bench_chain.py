@@ -9,7 +9,7 @@ error that stage leaves against the synthetic capture's exact ground truth:
 - deform: posed clothed surface error vs the GT clothed mesh (point-to-plane, median/p90);
 - textures: PSNR of the embedded textures vs the GT textures over observed texels.
 
-    python bench/bench_chain.py [--out demo_out] [--detector mediapipe]
+    python bench/bench_chain.py [--out DIR] [--detector mediapipe]
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -99,12 +100,14 @@ def texture_psnr(ds: Dataset, gt: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("demo_out"))
+    ap.add_argument("--out", type=Path, default=None,
+                    help="demo folder (default: a new temp folder, so every stage is timed)")
     ap.add_argument("--detector", default="mediapipe")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
+    out = args.out or Path(tempfile.mkdtemp(prefix="bench-chain-"))
     start = time.perf_counter()
-    report = run_demo(args.out, workers=args.workers, detector=args.detector)
+    report = run_demo(out, workers=args.workers, detector=args.detector)
     wall = time.perf_counter() - start
     ds = Dataset.open(report.dataset)
     gt = Path(ds.source["path"]) / "gt"

@@ -38,10 +38,31 @@ def machine() -> dict:
     }
 
 
+def _figures(value, prefix: str = ""):
+    """(dotted key, value) for every number or short string in a nested result."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from _figures(item, f"{prefix}.{key}" if prefix else str(key))
+    elif isinstance(value, (list, tuple)) and len(value) <= 8 and all(isinstance(v, (int, float)) for v in value):
+        yield prefix, ", ".join(f"{v:.4g}" for v in value)
+    elif isinstance(value, bool) or value is None:
+        yield prefix, str(value)
+    elif isinstance(value, int):
+        yield prefix, str(value)
+    elif isinstance(value, float):
+        yield prefix, f"{value:.4g}"
+    elif isinstance(value, str) and len(value) <= 60:
+        yield prefix, value
+
+
 def _markdown(results: dict) -> str:
-    lines = [f"# Benchmarks ({time.strftime('%Y-%m-%d %H:%M')})", "", f"machine: `{results['machine']}`", ""]
+    """One table per benchmark: every figure it reported (medians, min/max where it repeats)."""
+    machine = ", ".join(f"{k} {v}" for k, v in results["machine"].items())
+    lines = [f"# Benchmarks ({time.strftime('%Y-%m-%d %H:%M')})", "", f"machine: {machine}", ""]
     for name, res in results["benchmarks"].items():
-        lines += [f"## {name}", "", "```", json.dumps(res, indent=2), "```", ""]
+        lines += [f"## {name}", "", "| figure | value |", "|---|---|"]
+        lines += [f"| {key} | {value} |" for key, value in _figures(res)]
+        lines.append("")
     return "\n".join(lines)
 
 
