@@ -58,12 +58,17 @@ def write_overlays(dataset: Dataset, frames: list[int], vertices: np.ndarray, fa
     for frame, verts in zip(frames, vertices):
         for cam in chosen:
             image = draw_mesh_overlay(dataset.read_image(cam, frame), dataset.cameras[cam], verts, faces)
-            ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
-                                   [cv2.IMWRITE_JPEG_QUALITY, 90])
-            if not ok:
-                raise StageError(f"OpenCV could not encode the overlay of {cam} frame {frame}",
-                                 path=dataset.root, fix="check the image files of that camera")
-            path = dataset.stage_dir(stage) / "overlay" / cam / f"{frame:06d}.jpg"
-            write_bytes(path, jpg.tobytes())
-            written.append(path)
+            bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+            written.append(write_overlay_image(dataset, stage, cam, frame, bgr))
     return written
+
+
+def write_overlay_image(dataset: Dataset, stage: str, cam: str, frame: int, bgr: np.ndarray) -> Path:
+    """Atomically write a [H, W, 3] BGR overlay as `<stage>/overlay/<cam>/%06d.jpg`."""
+    ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    if not ok:
+        raise StageError(f"OpenCV could not encode the overlay of {cam} frame {frame}",
+                         path=dataset.root, fix="check the image files of that camera")
+    path = dataset.stage_dir(stage) / "overlay" / cam / f"{frame:06d}.jpg"
+    write_bytes(path, jpg.tobytes())
+    return path

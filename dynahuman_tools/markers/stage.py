@@ -13,16 +13,16 @@ import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
-from dynahuman_tools.io import write_bytes, write_npz
+from dynahuman_tools.io import write_npz
 from dynahuman_tools.markers.detect import Detector, make_detector
 from dynahuman_tools.markers.layouts import COCO17_FEET
 from dynahuman_tools.markers.overlay import draw_overlay
 from dynahuman_tools.markers.triangulate import Triangulation, triangulate_cameras
+from dynahuman_tools.overlay import write_overlay_image
 from dynahuman_tools.run import StageReport, run_stage
 
 log = logging.getLogger(__name__)
@@ -216,13 +216,7 @@ def write_overlays(dataset: Dataset, frames: list[int], kp: np.ndarray, markers:
             v = names.index(cam)
             image = draw_overlay(dataset.read_image(cam, frame), dataset.cameras[cam], kp[i, v],
                                  markers[i], LAYOUT)
-            ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
-            if not ok:
-                raise StageError(f"OpenCV could not encode the overlay of {cam} frame {frame}",
-                                 path=dataset.root, fix="check the image files of that camera")
-            path = dataset.stage_dir(STAGE) / "overlay" / cam / f"{frame:06d}.jpg"
-            write_bytes(path, jpg.tobytes())
-            out.append(path)
+            out.append(write_overlay_image(dataset, STAGE, cam, frame, image))
     return out
 
 
