@@ -20,7 +20,7 @@ def synth(
         help="Seed of the subject: body, garments, colours (default: --seed).")] = None,
     motion: Annotated[str | None, typer.Option(
         help="Comma-separated motions played in order, from walk, jog, squat, arm_raise, "
-        "wave, turn, jump, reach.")] = None,
+        "wave, turn, jump, reach, stand (A-pose, still: an identity capture).")] = None,
     frames: Annotated[int | None, typer.Option(
         help="Number of frames (motions are functions of time).")] = None,
     cameras: Annotated[int | None, typer.Option(help="Number of dome cameras.")] = None,

@@ -30,28 +30,50 @@ _MOTION_FIX = ("pass a motion .npz with `pose` [F,J,3] axis-angle (+ optional `t
 @dataclass
 class Motion:
     """A pose sequence: pose [F,J,3] axis-angle, transl [F,3], shape [S] or None
-    (the body's default), frames [F] frame numbers, fps."""
+    (the body's default), frames [F] frame numbers, fps, and the body model it was made
+    for (None: unknown, only the joint count is checked)."""
 
     pose: np.ndarray
     transl: np.ndarray
     shape: np.ndarray | None
     frames: np.ndarray
     fps: float = 30.0
+    body_model: str | None = None
 
 
 def load_motion(source: str | Path, body=None, *, frames: int = 60, fps: float = 30.0) -> Motion:
-    """A motion from an .npz file, or from `dyna synth` motion names joined by '+'
-    (Anny only; `frames` at `fps`). DynaError names the file and the missing key."""
+    """A motion from an .npz file (ours: `pose` [F,J,3]; or AMASS: `poses` [F,156|165]), or
+    from `dyna synth` motion names joined by '+' (Anny only; `frames` at `fps`).
+
+    With `body`, a motion made for another body model (its `body_model` entry, or its joint
+    count) is refused. DynaError names the file, the value and the fix.
+    """
     path = Path(source)
     if path.suffix == ".npz" or path.is_file():
-        return _motion_file(path)
+        motion = _motion_file(path)
+        if body is not None:
+            check_motion_body(motion, body, path)
+        return motion
     return _synth_motion(str(source), body, frames, fps)
+
+
+def check_motion_body(motion: Motion, body, path: Path | None) -> None:
+    """DynaError when `motion` was made for another body model than `body`."""
+    if motion.body_model and motion.body_model != body.name:
+        raise DynaError(f"the motion is for the '{motion.body_model}' body model, not '{body.name}'",
+                        path=path, fix=f"pass a {body.name} motion (or use --body {motion.body_model})")
+    if motion.pose.shape[1] != body.num_joints:
+        raise DynaError(f"the motion has {motion.pose.shape[1]} joints, {body.name} has "
+                        f"{body.num_joints}", path=path,
+                        fix=f"pass a motion of the {body.name} body model")
 
 
 def _motion_file(path: Path) -> Motion:
     if not path.is_file():
         raise DynaError("motion file not found", path=path, fix=_MOTION_FIX)
     with np.load(path, allow_pickle=False) as z:
+        if "pose" not in z and "poses" in z:
+            return _amass_motion(z, path)
         if "pose" not in z:
             raise DynaError(f"motion file has no `pose` array (keys: {sorted(z.files)})",
                             path=path, fix=_MOTION_FIX)
@@ -63,7 +85,25 @@ def _motion_file(path: Path) -> Motion:
         shape = z["shape"].astype(np.float32).reshape(-1) if "shape" in z else None
         frame_ids = z["frames"].astype(np.int64) if "frames" in z else np.arange(F)
         fps = float(z["fps"]) if "fps" in z else 30.0
-    return Motion(pose, transl, shape, frame_ids, fps)
+        body_model = str(z["body_model"]) if "body_model" in z else None
+    return Motion(pose, transl, shape, frame_ids, fps, body_model)
+
+
+def _amass_motion(z, path: Path) -> Motion:
+    """AMASS: `poses` [F,165] (SMPL-X: 55 joints) or [F,156] (SMPL+H: 52 joints, the jaw
+    and eyes then stay at rest), `trans` [F,3], `betas`, `mocap_frame_rate`; z-up meters
+    like our world. Only the SMPL-X body model takes it."""
+    poses = z["poses"].astype(np.float32)
+    F = len(poses)
+    if poses.ndim != 2 or poses.shape[1] not in (156, 165):
+        raise DynaError(f"AMASS `poses` has shape {poses.shape}, expected [F,165] (SMPL-X) or "
+                        "[F,156] (SMPL+H)", path=path, fix="pass an AMASS SMPL-X (or SMPL+H) .npz")
+    pose = poses.reshape(F, -1, 3)
+    if pose.shape[1] == 52:
+        pose = np.concatenate([pose[:, :22], np.zeros((F, 3, 3), np.float32), pose[:, 22:]], 1)
+    transl = z["trans"].astype(np.float32) if "trans" in z else np.zeros((F, 3), np.float32)
+    rate = next((float(z[k]) for k in ("mocap_frame_rate", "mocap_framerate") if k in z), 30.0)
+    return Motion(pose, transl, None, np.arange(F), rate, "smplx")
 
 
 def _synth_motion(names: str, body, frames: int, fps: float) -> Motion:
@@ -81,7 +121,7 @@ def _synth_motion(names: str, body, frames: int, fps: float) -> Motion:
     shape = body.default_shape()[None]
     rest = body.rest_joints(shape.to(body.dtype))[0].double().numpy()
     pose = anny_pose(blend_sequence(parts, frames, fps), body.joint_names, rest).astype(np.float32)
-    return Motion(pose, np.zeros((frames, 3), np.float32), None, np.arange(frames), fps)
+    return Motion(pose, np.zeros((frames, 3), np.float32), None, np.arange(frames), fps, "anny")
 
 
 @torch.no_grad()

@@ -121,6 +121,11 @@ class TexelGaussians:
     def resolution(self) -> int:
         return self.tmap.resolution
 
+    @property
+    def pixels(self) -> Tensor:
+        """[N] flat texel-image index (row · R + col) of each texel-list entry."""
+        return self._pixels
+
     def gather(self, image: Tensor) -> Tensor:
         """[B,C,R,R] texel image → [B,N,C] values at the texel-list entries.
 

@@ -60,6 +60,12 @@ def _neutral(t: np.ndarray) -> Channels:
     return ch
 
 
+def stand(t: np.ndarray) -> Channels:
+    """Standing still in the A-pose (every channel zero): a static avatar's identity capture,
+    with the arms away from the body so the sides are seen."""
+    return {name: np.zeros_like(t) for name in BODY_CHANNELS + ROOT_CHANNELS}
+
+
 def _gait(t: np.ndarray, cadence: float, scale: float, speed: float, radius: float) -> Channels:
     """A walking/jogging cycle on a circle of `radius` meters (turning left)."""
     ch = _neutral(t)
@@ -174,7 +180,7 @@ def reach(t: np.ndarray) -> Channels:
 
 MOTIONS: dict[str, Callable[[np.ndarray], Channels]] = {
     "walk": walk, "jog": jog, "squat": squat, "arm_raise": arm_raise, "wave": wave,
-    "turn": turn, "jump": jump, "reach": reach,
+    "turn": turn, "jump": jump, "reach": reach, "stand": stand,
 }
 
 

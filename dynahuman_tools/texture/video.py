@@ -101,6 +101,31 @@ def write_valid_mask(folder: str | Path, valid: np.ndarray) -> Path:
     return path
 
 
+def write_generated_textures(folder: str | Path, body, frames: Sequence[int], color: torch.Tensor,
+                             normal: torch.Tensor, identity: torch.Tensor, valid: np.ndarray,
+                             note: str) -> list[Path]:
+    """A generated texture video in the `textures/` layout: per frame color [T,3,R,R] and
+    normal [T,3,R,R] (sRGB / unit root-frame normals), the identity [6,R,R], valid [R,R].
+    Frames are written first and the index last, so a folder with an index is complete."""
+    from dynahuman_tools.texture.exr import write_exr
+
+    folder = Path(folder)
+    R = int(color.shape[-1])
+    paths = []
+    for f, c, n in zip(frames, color, normal):
+        path = folder / f"{int(f):06d}.exr"
+        write_exr(path, {"color": c.permute(1, 2, 0).numpy(), "normal": n.permute(1, 2, 0).numpy()})
+        paths.append(path)
+    write_exr(folder / IDENTITY, {"color": identity[:3].permute(1, 2, 0).numpy(),
+                                  "normal": identity[3:6].permute(1, 2, 0).numpy()})
+    write_valid_mask(folder, valid)
+    write_texture_index(folder, TextureIndex(
+        resolution=R, body_model=body.name, topology_id=body.topology_id,
+        frames=[int(f) for f in frames], layers={"color": list("RGB"), "normal": list("XYZ")},
+        valid_texels=int(valid.sum()), identity_note=note))
+    return paths
+
+
 def read_valid_mask(folder: str | Path) -> np.ndarray:
     """[R, R] bool from `<folder>/valid.png`."""
     path = Path(folder) / VALID
