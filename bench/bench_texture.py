@@ -9,7 +9,12 @@ the embedding, not the tracking. Kept in `--data` (made there once) or a temp fo
   after holding out 4 (evenly spread): PSNR of the texture vs the GT texture (sRGB) over
   observed texels and over texels with ≥ 1 pixel's worth of sample weight; PSNR of the
   re-rendered textured mesh vs the held-out photos (person pixels). Also vs GT with all
-  16 views.
+  16 views. The GT texture and metric are unchanged (GT = the 1024² albedo atlas box-
+  filtered to each 256² texel, × that frame's shading). For context the bench also
+  reports the GT texture's own held-out re-render PSNR (the photos point-sample the
+  4× finer atlas, so no 256² bilinear texture reproduces them much better), the splat
+  alone, and the plain damped fit (μ = 0, λ = 0.15, the earlier default), which
+  converges towards the bilinear L2 projection that over-shoots at sub-texel edges.
 - speed: one frame with 16 views at 384² → 256², computed `--repeats` times per eval
   frame: posing, rasterization, weights, samples, normal equations, CG, fill, normal map
   (images already decoded); separately image decoding and the EXR write. Other
@@ -30,6 +35,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +59,7 @@ from dynahuman_tools.texture.video import TextureVideo  # noqa: E402
 from dynahuman_tools.texture.views import corner_texel_coords, select_views  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+PLAIN_FIT_DAMPING = 0.15  # the earlier default: μ = 0, fixed λ (reported for comparison)
 R = 256
 HELD_OUT = 4
 
@@ -122,12 +129,23 @@ class Frame:
 def measure_quality(frames: list[Frame], config: SolveConfig) -> dict:
     split = select_views(frames[0].cameras, len(frames[0].cameras) - HELD_OUT)
     held = [k for k in range(len(frames[0].cameras)) if k not in split]
+    splat_config = replace(config, iterations=0)
     rows = []
     for f in frames:
         out = embed_body_frame(f.posed, f.tmap, f.corner_xy, *f.subset(split), config)
+        splat = embed_body_frame(f.posed, f.tmap, f.corner_xy, *f.subset(split), splat_config)
+        fit = embed_body_frame(f.posed, f.tmap, f.corner_xy, *f.subset(split),
+                               replace(config, prior=0.0, damping=PLAIN_FIT_DAMPING))
         all_views = embed_body_frame(f.posed, f.tmap, f.corner_xy, f.cameras, f.images, f.masks, config)
+        splat_q = f.texture_psnr(splat.color, splat.weight)
+        fit_q = f.texture_psnr(fit.color, fit.weight)
         rows.append({"frame": f.frame, **f.texture_psnr(out.color, out.weight),
                      "heldout_render": f.heldout_psnr(out.color, held),
+                     "gt_heldout_render": f.heldout_psnr(f.gt, held),
+                     "splat_observed": splat_q["observed"], "splat_full_pixel": splat_q["full_pixel"],
+                     "splat_heldout_render": f.heldout_psnr(splat.color, held),
+                     "plain_fit_observed": fit_q["observed"], "plain_fit_full_pixel": fit_q["full_pixel"],
+                     "plain_fit_heldout_render": f.heldout_psnr(fit.color, held),
                      "all16_observed": f.texture_psnr(all_views.color, all_views.weight)["observed"],
                      "all16_full_pixel": f.texture_psnr(all_views.color, all_views.weight)["full_pixel"]})
     keys = [k for k in rows[0] if k != "frame"]
@@ -174,14 +192,16 @@ def _baseline_frame(f: Frame, config: SolveConfig, max_iterations: int) -> dict:
     valid = f.tmap.valid
     t0 = time.perf_counter()
     eq = normal_equations(samples, R)
-    ours = solve_texture(eq, damping=config.damping, iterations=config.iterations)
+    ours = solve_texture(eq, prior=config.prior, damping=config.damping,
+                         iterations=config.iterations)
     ours_s = time.perf_counter() - t0
     splat = eq.splat()
     observed = valid & (eq.weight > 0)
 
     def objective(linear: np.ndarray) -> float:
         r = sample_texture(linear, samples.x, samples.y) - samples.color
-        return float((samples.weight[:, None] * r**2).sum() + config.damping * ((linear - splat) ** 2).sum())
+        pull = config.prior * eq.weight + config.damping
+        return float((samples.weight[:, None] * r**2).sum() + (pull[..., None] * (linear - splat) ** 2).sum())
 
     def quality(linear: np.ndarray) -> float:
         color = linear_to_srgb(fill_unobserved(np.clip(linear, 0, 1), eq.weight > 0, valid))
@@ -198,7 +218,8 @@ def _baseline_frame(f: Frame, config: SolveConfig, max_iterations: int) -> dict:
         return value <= target
 
     t0 = time.perf_counter()
-    adam_texture(samples, R, splat, damping=config.damping, iterations=max_iterations,
+    adam_texture(samples, R, splat, prior=config.prior, damping=config.damping,
+                 iterations=max_iterations,
                  callback=stop)
     adam_s = time.perf_counter() - t0 - reached["check_s"]
     return {"frame": f.frame, "ours_s": ours_s, "ours_objective": target,
@@ -272,6 +293,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--stage-frames", type=int, default=24)
     parser.add_argument("--damping", type=float, default=SolveConfig().damping)
     parser.add_argument("--iterations", type=int, default=SolveConfig().iterations)
+    parser.add_argument("--prior", type=float, default=SolveConfig().prior,
+                        help="μ: pull toward the splat relative to each texel's sample weight.")
     parser.add_argument("--adam-iterations", type=int, default=300)
     args = parser.parse_args(argv)
     torch.set_num_threads(min(2, os.cpu_count() or 1))
@@ -283,7 +306,7 @@ def main(argv: list[str] | None = None) -> dict:
     all_frames = ds.frames
     picks = np.linspace(0, len(all_frames) - 1, args.eval_frames + 2).round().astype(int)[1:-1]
     frames = [Frame(ds, capture, all_frames[k]) for k in picks]
-    config = SolveConfig(damping=args.damping, iterations=args.iterations)
+    config = SolveConfig(damping=args.damping, iterations=args.iterations, prior=args.prior)
     embed_body_frame(frames[0].posed, frames[0].tmap, frames[0].corner_xy, frames[0].cameras,
                      frames[0].images, frames[0].masks, config)  # JIT warm-up
     out = {
@@ -291,7 +314,8 @@ def main(argv: list[str] | None = None) -> dict:
         "note": "machine shared with other processes: medians of repeats",
         "data": f"dyna synth --preset demo (16 cams, 384², {args.atlas or 1024}² albedo atlas, "
                 "JPEG q95) → ingest (JPEG q95 again); body = GT",
-        "config": {"resolution": R, "damping": args.damping, "iterations": args.iterations,
+        "config": {"resolution": R, "prior": args.prior, "damping": args.damping,
+                   "iterations": args.iterations,
                    "weights": vars(config.weights)},
         "load_average_at_start": os.getloadavg()[0],
         "eval_frames": [f.frame for f in frames],
@@ -314,7 +338,12 @@ def _print(out: dict) -> None:
     print(f"  PSNR vs GT (12 views): observed {q['observed']:.2f} dB, ≥1 px weight "
           f"{q['full_pixel']:.2f} dB, all valid {q['all_valid']:.2f} dB; 16 views: observed "
           f"{q['all16_observed']:.2f}, ≥1 px {q['all16_full_pixel']:.2f}")
-    print(f"  held-out camera re-render PSNR: {q['heldout_render']:.2f} dB")
+    print(f"  held-out camera re-render PSNR: {q['heldout_render']:.2f} dB (the GT texture itself: "
+          f"{q['gt_heldout_render']:.2f} dB: the photos are point samples of a finer atlas)")
+    print(f"  for comparison: splat alone observed {q['splat_observed']:.2f}, ≥1 px "
+          f"{q['splat_full_pixel']:.2f}, held-out {q['splat_heldout_render']:.2f}; plain damped fit "
+          f"(μ=0, λ={PLAIN_FIT_DAMPING}) observed {q['plain_fit_observed']:.2f}, ≥1 px "
+          f"{q['plain_fit_full_pixel']:.2f}, held-out {q['plain_fit_heldout_render']:.2f}")
     c = s["compute_s"]
     print(f"  per frame (16 views 384² → 256²): {c['median'] * 1e3:.1f} ms median "
           f"[{c['min'] * 1e3:.1f}, {c['max'] * 1e3:.1f}]; decode {s['decode_16_images_and_masks_s']['median'] * 1e3:.1f} ms, "

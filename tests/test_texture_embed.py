@@ -50,29 +50,48 @@ def random_samples(rng, R, n):
                    view=np.zeros(n, np.int16))
 
 
-def test_solver_matches_dense_least_squares():
+@pytest.mark.parametrize("prior", [0.0, 0.7])
+def test_solver_matches_dense_least_squares(prior):
     rng = np.random.default_rng(0)
     R, damping = 6, 0.01
     s = random_samples(rng, R, 70)
     A = dense_operator(s.x.astype(np.float64), s.y.astype(np.float64), R)
     W = np.diag(s.weight.astype(np.float64))
     eq = normal_equations(s, R)
+    np.testing.assert_allclose(eq.weight.ravel(), A.T @ s.weight, atol=1e-9)
+    D = np.diag(prior * (A.T @ s.weight) + damping)  # the pull toward the splat per texel
 
     X = rng.normal(size=(R, R, 3))
-    dense = (A.T @ W @ A + damping * np.eye(R * R)) @ X.reshape(R * R, 3)
-    np.testing.assert_allclose(apply_system(eq, damping, X).reshape(-1, 3), dense, atol=1e-9)
-    np.testing.assert_allclose(eq.weight.ravel(), A.T @ s.weight, atol=1e-9)
+    dense = (A.T @ W @ A + D) @ X.reshape(R * R, 3)
+    np.testing.assert_allclose(apply_system(eq, damping, X, prior=prior).reshape(-1, 3), dense,
+                               atol=1e-9)
 
     splat = eq.splat().reshape(-1, 3)
-    rhs = A.T @ W @ s.color.astype(np.float64) + damping * splat
-    expected = np.linalg.solve(A.T @ W @ A + damping * np.eye(R * R), rhs)
-    solved = solve_texture(eq, damping=damping, iterations=R * R)
+    rhs = A.T @ W @ s.color.astype(np.float64) + D @ splat
+    expected = np.linalg.solve(A.T @ W @ A + D, rhs)
+    solved = solve_texture(eq, prior=prior, damping=damping, iterations=R * R)
     np.testing.assert_allclose(solved.reshape(-1, 3), expected, atol=1e-6)
     # A few steps already beat the splat on the objective.
     def objective(T):
         r = A @ T.reshape(-1, 3) - s.color
-        return float((s.weight[:, None] * r**2).sum() + damping * ((T.reshape(-1, 3) - splat) ** 2).sum())
-    assert objective(solve_texture(eq, damping=damping, iterations=3)) < objective(eq.splat())
+        pull = (T.reshape(-1, 3) - splat) ** 2 * np.diag(D)[:, None]
+        return float((s.weight[:, None] * r**2).sum() + pull.sum())
+    assert objective(solve_texture(eq, prior=prior, damping=damping, iterations=3)) < objective(eq.splat())
+
+
+def test_relative_prior_does_not_depend_on_the_number_of_views():
+    """Seeing every sample twice (twice the views) leaves the μ-regularised texture as it is;
+    an absolute λ alone lets the same texels drift further from the splat."""
+    rng = np.random.default_rng(3)
+    R = 8
+    s = random_samples(rng, R, 150)
+    twice = Samples(*(np.concatenate([getattr(s, k)] * 2) for k in ("x", "y", "weight", "color", "view")))
+    once_eq, twice_eq = normal_equations(s, R), normal_equations(twice, R)
+    kw = dict(prior=1.0, damping=1e-9, iterations=R * R)
+    np.testing.assert_allclose(solve_texture(once_eq, **kw), solve_texture(twice_eq, **kw), atol=1e-5)
+    fixed = dict(prior=0.0, damping=0.15, iterations=R * R)
+    gap = np.abs(solve_texture(once_eq, **fixed) - solve_texture(twice_eq, **fixed)).max()
+    assert gap > 1e-2
 
 
 def test_sample_texture_is_the_dense_operator():
@@ -139,7 +158,7 @@ def test_recovers_a_known_texture_from_synthetic_renders():
     images = [np.rint(im * 255).astype(np.uint8) for im in rendered]
     valid = np.ones((R, R), bool)
     out = embed_mesh(verts, faces, corner_xy, cameras, images, list(covered), valid,
-                     SolveConfig(damping=0.005, iterations=8))
+                     SolveConfig(damping=0.005, iterations=8, prior=0.0))
     observed = out.weight > 0
     well = out.weight >= 1
     assert out.views_used == 8
@@ -148,9 +167,46 @@ def test_recovers_a_known_texture_from_synthetic_renders():
     assert psnr(out.color[observed], texture[observed]) > 33
     # The solve beats its own starting point (the splat) on the same texels.
     splat = embed_mesh(verts, faces, corner_xy, cameras, images, list(covered), valid,
-                       SolveConfig(damping=0.005, iterations=0))
+                       SolveConfig(damping=0.005, iterations=0, prior=0.0))
     assert psnr(out.color[well], texture[well]) > psnr(splat.color[well], texture[well]) + 3
     assert np.all(out.color[~valid] == 0)
+
+
+def test_sub_texel_edges_recover_the_texel_averages():
+    """Photos point-sampling a 4× finer texture with sharp stripes (as the demo capture's
+    are): the default solve (μ = 1) is much closer to the fine texture box-filtered to R
+    than the plain fit (μ = 0), which over-shoots at the edges, about as close as the splat,
+    and re-renders the photos better than the (blurrier) splat."""
+    R, fine_r = 48, 192
+    verts, faces, uv = uv_sphere()
+    yy, xx = np.mgrid[0:fine_r, 0:fine_r] / fine_r
+    stripes = (np.sin(2 * np.pi * 9 * (xx + 0.6 * yy)) > 0).astype(np.float32)
+    fine = np.stack([0.15 + 0.7 * stripes, 0.6 - 0.4 * stripes, 0.3 + 0.2 * yy], -1).astype(np.float32)
+    box = linear_to_srgb(srgb_to_linear(fine).reshape(R, 4, R, 4, 3).mean((1, 3)))
+    cameras = sphere_cameras(12, size=128)
+    rendered, covered = render_texture(fine, verts, faces, corner_texel_coords(uv, faces, fine_r), cameras)
+    images = [np.rint(im * 255).astype(np.uint8) for im in rendered]
+    corner_xy = corner_texel_coords(uv, faces, R)
+    valid = np.ones((R, R), bool)
+
+    def embed(**kw):
+        return embed_mesh(verts, faces, corner_xy, cameras, images, list(covered), valid,
+                          SolveConfig(**kw))
+
+    ours, plain, splat = embed(), embed(prior=0.0, damping=0.005, iterations=8), embed(iterations=0)
+    well = ours.weight >= 1
+    assert well.mean() > 0.3
+    score = {name: psnr(t.color[well], box[well]) for name, t in
+             (("ours", ours), ("plain", plain), ("splat", splat))}
+    assert score["ours"] > score["plain"] + 3, score
+    assert score["ours"] > score["splat"] - 1.0, score
+    photos = np.stack(images).astype(np.float32) / 255
+    mask = np.stack(covered)
+
+    def rerender(t):
+        return psnr(render_texture(t.color, verts, faces, corner_xy, cameras)[0][mask], photos[mask])
+
+    assert rerender(ours) > rerender(splat) + 0.5, (rerender(ours), rerender(splat))
 
 
 def test_masked_background_pixels_do_not_leak_into_the_texture():
@@ -167,7 +223,7 @@ def test_masked_background_pixels_do_not_leak_into_the_texture():
         im[:80][m[:80]] = (255, 0, 255)  # the top half of every view shows "background"
         m[:80] = False
     out = embed_mesh(verts, faces, corner_xy, cameras, images, masks, np.ones((R, R), bool),
-                     SolveConfig(damping=0.005, iterations=8))
+                     SolveConfig(damping=0.005, iterations=8, prior=0.0))
     well = out.weight >= 1
     assert well.mean() > 0.2
     assert psnr(out.color[well], texture[well]) > 35

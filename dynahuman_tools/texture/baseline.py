@@ -1,6 +1,6 @@
 """The comparison baseline of the texture solve: Adam on `torch.nn.functional.grid_sample`.
 
-Same objective as `solve.solve_texture` — Σ w‖I − bilinear(T)‖² + λ‖T − T_splat‖²,
+Same objective as `solve.solve_texture` — Σ w‖I − bilinear(T)‖² + Σ_k (μ·W_k + λ)‖T_k − S_k‖²,
 border-clamped bilinear lookups at texel coordinates (``align_corners=True`` puts texel
 centres at −1…1) — minimised by first-order steps instead of conjugate gradients on the
 normal equations. Used by `bench/bench_texture.py` to report the speed ratio.
@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dynahuman_tools.texture.solve import Samples
+from dynahuman_tools.texture.solve import Samples, normal_equations
 
 
 def adam_texture(
@@ -22,12 +22,14 @@ def adam_texture(
     resolution: int,
     start: np.ndarray,
     *,
-    damping: float = 0.05,
+    prior: float = 1.0,
+    damping: float = 0.005,
     iterations: int = 100,
     lr: float = 0.02,
     callback: Callable[[int, np.ndarray], bool] | None = None,
 ) -> np.ndarray:
-    """Optimise an [R, R, 3] texture from `start` (usually the splat) with Adam.
+    """Optimise an [R, R, 3] texture from `start` (the splat S, also the prior's anchor) with
+    Adam; μ = `prior`, λ = `damping` as in `solve.solve_texture`.
 
     callback(iteration, texture) is called after every step; returning True stops early.
     Returns the [R, R, 3] float32 texture.
@@ -39,13 +41,15 @@ def adam_texture(
     grid = torch.as_tensor(xy, dtype=torch.float32)[None, None]
     target = torch.as_tensor(samples.color.T, dtype=torch.float32)[None, :, None]
     weight = torch.as_tensor(samples.weight, dtype=torch.float32)[None, None, None]
+    texel_weight = normal_equations(samples, R).weight if prior > 0 else np.zeros((R, R))
+    pull = torch.as_tensor(prior * texel_weight + damping, dtype=torch.float32)[None, None]
     scale = 1.0 / max(float(samples.weight.sum()), 1e-12)
     optimizer = torch.optim.Adam([texture], lr=lr)
     for step in range(int(iterations)):
         optimizer.zero_grad(set_to_none=True)
         pred = F.grid_sample(texture, grid, mode="bilinear", padding_mode="border", align_corners=True)
         data = (weight * (pred - target) ** 2).sum()
-        loss = scale * (data + damping * ((texture - anchor) ** 2).sum())
+        loss = scale * (data + (pull * (texture - anchor) ** 2).sum())
         loss.backward()
         optimizer.step()
         if callback is not None and callback(step + 1, _image(texture)):

@@ -2,7 +2,7 @@
 
     samples = gather_samples(...)            # visibility, weights, pixel → texel point
     eq = normal_equations(samples, R)        # 9-point stencil AᵀWA, AᵀW·I
-    color = solve_texture(eq)                # CG from the splat, damped toward it
+    color = solve_texture(eq)                # CG from the splat, held near it ∝ evidence
     color = fill_unobserved(color, eq.weight > 0, valid)
 
 Colours are solved in linear light and stored as sRGB (`texture.color`). `embed_mesh`
@@ -31,11 +31,14 @@ from dynahuman_tools.texture.views import SampleWeights, gather_samples, pinhole
 
 @dataclass(frozen=True)
 class SolveConfig:
-    """damping: λ toward the splat; iterations: CG steps from the splat; weights: per-pixel
-    weight parameters; min_views: views with samples a frame needs."""
+    """prior: μ, pull toward the splat relative to each texel's sample weight; damping: λ,
+    absolute pull (keeps unobserved texels determined); iterations: CG steps from the
+    splat (see `texture.solve`); weights: per-pixel weight parameters; min_views: views
+    with samples a frame needs."""
 
-    damping: float = 0.15
+    damping: float = 0.005
     iterations: int = 4
+    prior: float = 1.0
     weights: SampleWeights = field(default_factory=SampleWeights)
     min_views: int = 1
 
@@ -92,7 +95,8 @@ def embed_mesh(
     eq = normal_equations(samples, R)
     seconds["normal_equations"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    color = solve_texture(eq, damping=config.damping, iterations=config.iterations)
+    color = solve_texture(eq, prior=config.prior, damping=config.damping,
+                          iterations=config.iterations)
     seconds["solve"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     color = linear_to_srgb(fill_unobserved(np.clip(color, 0.0, 1.0), eq.weight > 0, valid))
