@@ -25,7 +25,10 @@ def embed_textures(
         help="Frame whose texture becomes textures/identity.exr (default: the first frame; "
         "the A-pose has no photos).")] = None,
     compression: Annotated[str, typer.Option(help="EXR compression: zip (lossless) | dwab (lossy, ~half the size).")] = "zip",
-    damping: Annotated[float, typer.Option(min=1e-6, help="λ pulling the solve toward the splat.")] = 0.15,
+    prior: Annotated[float, typer.Option(min=0.0, help="μ: pull toward the splat per unit of a texel's "
+                                         "sample weight (0: the plain least-squares fit).")] = 1.0,
+    damping: Annotated[float, typer.Option(min=1e-6, help="λ: absolute pull toward the splat (keeps "
+                                           "unobserved texels determined).")] = 0.005,
     iterations: Annotated[int, typer.Option(min=0, help="Conjugate-gradient steps from the splat.")] = 4,
     edge_px: Annotated[float, typer.Option(min=0, help="Pixels near a silhouette/occlusion edge "
                                            "are down-weighted over this distance.")] = 3.0,
@@ -50,7 +53,7 @@ def embed_textures(
         resolution=resolution, views=views, body_source=body_source,
         gt_path=None if gt_path is None else str(gt_path), compression=compression,
         identity_frame=identity_frame,
-        solve=SolveConfig(damping=damping, iterations=iterations,
+        solve=SolveConfig(damping=damping, prior=prior, iterations=iterations,
                           weights=SampleWeights(edge_px=edge_px)),
     )
     with cli_executor(executor, address, workers) as units_on:

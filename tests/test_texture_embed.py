@@ -343,3 +343,15 @@ def test_missing_body_source_names_the_file(capture, tmp_path):
     with pytest.raises(StageError, match=r"nowhere/body\.npz"):
         run_embed_textures(ds, EmbedConfig(resolution=64, body_source="gt",
                                            gt_path=str(tmp_path / "nowhere")), progress=False)
+
+
+def test_cli_solver_defaults_are_the_library_defaults():
+    import inspect
+
+    from cli.embed_textures import embed_textures
+    from dynahuman_tools.texture.embed import SolveConfig
+
+    params = inspect.signature(embed_textures).parameters
+    defaults = SolveConfig()
+    for name in ("prior", "damping", "iterations"):
+        assert params[name].default == getattr(defaults, name), name
