@@ -8,11 +8,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 from pathlib import Path
 
-import numpy as np
 import torch
+from _timing import repeat
 
 from dynahuman_tools.body import load_body_model
 from dynahuman_tools.io import write_text
@@ -21,13 +20,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def _seconds(run, repeats: int) -> dict:
-    run()  # first call: allocations, kernel caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return {"median": float(np.median(times)), "min": min(times), "max": max(times)}
+    """Median, min, max seconds of `repeats` calls after one warm-up call (allocations, caches)."""
+    return repeat(run, repeats, warmup=1)[0]
 
 
 def bench_anny(frames: int, repeats: int) -> dict:
@@ -72,7 +66,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"anny, {args.frames} frames, {result['torch_threads']} threads")
     print(f"{'case':>18} {'median s':>9} {'min s':>7} {'max s':>7}")
     for case, seconds in result["anny"].items():
-        print(f"{case:>18} {seconds['median']:>9.3f} {seconds['min']:>7.3f} {seconds['max']:>7.3f}")
+        print(f"{case:>18} {seconds['median_s']:>9.3f} {seconds['min_s']:>7.3f} {seconds['max_s']:>7.3f}")
     write_text(RESULTS / "body.json", json.dumps(result, indent=2) + "\n")
     return result
 

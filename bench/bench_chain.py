@@ -1,15 +1,17 @@
 """The whole capture-processing chain on the demo capture, measured against its ground truth.
 
-Runs (or reuses) `dyna demo` — synth → ingest → reconstruct → markers (built-in
-detector) → track → deform → embed-textures — and reports, per stage, wall time and the
-error that stage leaves against the synthetic capture's exact ground truth:
+Synthesizes the demo's training subject (`dyna synth --preset demo`, walk → reach) once,
+then runs `dyna run` on it — ingest → reconstruct → markers (built-in detector) → track →
+deform → embed-textures — `--repeats` times, each into a fresh dataset, and reports the
+wall time per stage (median, min, max) and the error the last run leaves against the
+synthetic capture's exact ground truth (quality figures: one value each):
 
 - markers: 3D marker error (median / p90, accepted markers);
 - track: MPJPE over all joints (the same body model as the GT) and per-vertex error;
 - deform: posed clothed surface error vs the GT clothed mesh (point-to-plane, median/p90);
 - textures: PSNR of the embedded textures vs the GT textures over observed texels.
 
-    python bench/bench_chain.py [--out DIR] [--detector mediapipe]
+    python bench/bench_chain.py [--out DIR] [--detector mediapipe] [--repeats 3] [--preset demo]
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +29,18 @@ import torch
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from avatardyn_models.demo import run_demo  # noqa: E402
+from _data import synth_capture  # noqa: E402
+from _timing import stats  # noqa: E402
+
+from avatardyn_models.demo import TRAIN_MOTIONS  # noqa: E402
 from dynahuman_tools.body import load_body_model  # noqa: E402
 from dynahuman_tools.dataset import Dataset  # noqa: E402
 from dynahuman_tools.deform import deformed_vertices  # noqa: E402
 from dynahuman_tools.io import write_json  # noqa: E402
+from dynahuman_tools.run.pipeline import PipelineOptions, run_pipeline  # noqa: E402
+from dynahuman_tools.synth import preset  # noqa: E402
 from dynahuman_tools.texture.exr import read_exr  # noqa: E402
 from dynahuman_tools.track.io import read_track_result  # noqa: E402
 
@@ -101,24 +109,35 @@ def texture_psnr(ds: Dataset, gt: Path) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None,
-                    help="demo folder (default: a new temp folder, so every stage is timed)")
+                    help="folder for the capture (kept, made once) and the dataset (default: a temp folder)")
     ap.add_argument("--detector", default="mediapipe")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3, help="timed `dyna run`s, each into a fresh dataset")
+    ap.add_argument("--preset", default="demo", help="synth preset of the capture")
     args = ap.parse_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="bench-chain-"))
-    start = time.perf_counter()
-    report = run_demo(out, workers=args.workers, detector=args.detector)
-    wall = time.perf_counter() - start
-    ds = Dataset.open(report.dataset)
-    gt = Path(ds.source["path"]) / "gt"
+    dataset = out / "dataset"
+    capture = synth_capture(preset(args.preset, seed=0, motions=TRAIN_MOTIONS), out / "capture")
+    options = PipelineOptions(detector=args.detector, workers=args.workers)
+    runs = []
+    for _ in range(args.repeats):
+        shutil.rmtree(dataset, ignore_errors=True)
+        report = run_pipeline(capture, dataset, options)
+        if not report.ok:
+            raise SystemExit(f"dyna run failed: {report.failed}")
+        runs.append(report.seconds)
+    ds = Dataset.open(dataset)
+    gt = capture / "gt"
     body = load_body_model("anny")
     result = {
+        "notes": [f"stage_s: {args.repeats} `dyna run`s, each into a fresh dataset",
+                  "marker/track/deform errors, texture PSNR: quality of the last run (one value each)"],
+        "preset": args.preset,
         "frames": len(ds.frames),
         "cameras": len(ds.camera_names),
         "detector": args.detector,
-        "seconds": report.seconds,
-        "wall_seconds": wall,
-        "failed": report.failed,
+        "stage_s": {stage: stats([r[stage] for r in runs]) for stage in runs[0]},
+        "total_s": stats([sum(r.values()) for r in runs]),
         "markers_mm": marker_error(ds, gt),
         "track": track_error(ds, gt, body),
         "deform_surface_mm": surface_error(ds, gt),
@@ -126,6 +145,8 @@ def main(argv: list[str] | None = None) -> dict:
         "cores": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
     }
+    if args.out is None:
+        shutil.rmtree(out, ignore_errors=True)
     write_json(RESULTS / "chain.json", result)
     print(json.dumps(result, indent=2))
     return result

@@ -11,9 +11,12 @@ clothed meshes (`gt/meshes`, same topology):
 - the visual-hull cloud's own distance to the GT surface, for reference;
 - chunk borders: mean frame-to-frame vertex motion on transitions inside/at chunk
   overlaps vs the median elsewhere (posed vertices, and the cloth field alone);
-- seconds per frame (wall) with `--workers` processes of 1 thread each.
+- seconds of the stage (wall; median, min, max of `--repeats` runs, every chunk fitted
+  afresh each time) with `--workers` processes of 1 thread each; the errors are those of
+  the last run (a quality figure).
 
-    PYTHONPATH=. python bench/bench_deform.py [--work /tmp/bench_deform] [--frames 60] [--workers 2]
+    PYTHONPATH=. python bench/bench_deform.py [--work DIR] [--frames 60] [--workers 2]
+        [--repeats 3]
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import json
 import os
 import shutil
 import sys
-import time
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +35,10 @@ from plyfile import PlyData
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _data import synth_capture
+from _timing import repeat
 
 from dynahuman_tools.body.uv_maps import vertex_normals
 from dynahuman_tools.dataset import Dataset
@@ -49,15 +56,21 @@ def build_dataset(work: Path, frames: int) -> Dataset:
     from dynahuman_tools.ingest import ingest
     from dynahuman_tools.recon.frame import ReconConfig
     from dynahuman_tools.recon.stage import reconstruct
-    from dynahuman_tools.synth import preset, synthesize
+    from dynahuman_tools.synth import preset
 
-    capture, root = work / "capture", work / "dataset"
-    if not (capture / "synth.json").is_file():
-        synthesize(capture, preset("demo", frames=frames))
+    capture, root = synth_capture(preset("demo", frames=frames), work / "capture"), work / "dataset"
     dataset = Dataset.open(root) if (root / "dataset.json").is_file() else ingest(
         capture, root, format="easymocap", progress=False)
     reconstruct(dataset, ReconConfig(), workers=2, progress=False)
     return dataset
+
+
+def forget_deform(dataset: Dataset) -> None:
+    """Delete the deform outputs and forget its finished chunks (a record with other params
+    drops them), so the next run fits every chunk, on the worker processes."""
+    shutil.rmtree(dataset.stage_dir("deform"), ignore_errors=True)
+    dataset.begin_stage("deform", {"bench": "reset"})
+    dataset.interrupt_stage("deform")
 
 
 def gt_mesh(capture: Path, frame: int, faces: torch.Tensor) -> tuple[np.ndarray, np.ndarray, cKDTree]:
@@ -104,42 +117,47 @@ def evaluate(dataset: Dataset, capture: Path, source: str) -> dict:
     for name, seq in (("posed", after), ("cloth", cloth.cloth)):
         motion_per_step = np.linalg.norm(np.diff(seq, axis=0), axis=-1).mean(1)
         inside = np.setdiff1d(np.arange(len(motion_per_step)), borders)
-        ratio = motion_per_step[borders].max() / np.median(motion_per_step[inside]) if len(inside) else None
+        # one chunk (short sequences) has no borders: no ratio
+        has_both = len(borders) and len(inside)
+        ratio = motion_per_step[borders].max() / np.median(motion_per_step[inside]) if has_both else None
         out[f"border_motion_ratio_{name}"] = None if ratio is None else round(float(ratio), 3)
     return out
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--work", type=Path, default=Path("/tmp/bench_deform"))
+    parser.add_argument("--work", type=Path, default=None,
+                        help="keep the capture and dataset here and reuse them (default: a temp folder)")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    dataset = build_dataset(args.work, args.frames)
+    work = args.work or Path(tempfile.mkdtemp(prefix="bench-deform-"))
+    dataset = build_dataset(work, args.frames)
     capture = Path(dataset.source["path"])
     sources = ["gt"] + (["track"] if (dataset.root / "track" / "body.npz").is_file() else [])
-    results = {"preset": "demo", "frames": len(dataset.frames), "workers": args.workers,
+    results = {"notes": [f"stage_s: {args.repeats} runs per body source, every chunk fitted afresh",
+                         "surface errors, border ratios: quality of the last run (one value, not a timing)"],
+               "preset": "demo", "frames": len(dataset.frames), "workers": args.workers,
                "torch_threads_per_worker": 1, "cores": os.cpu_count(), "runs": {}}
     for source in sources:
-        shutil.rmtree(dataset.stage_dir("deform"), ignore_errors=True)
-        # Forget the finished chunks of an earlier run (a record with other params drops them),
-        # so every chunk is fitted here, on the worker processes.
-        dataset.begin_stage("deform", {"bench": "reset"})
-        dataset.interrupt_stage("deform")
         load = os.getloadavg()[0]
-        start = time.perf_counter()
-        result = run_deform(dataset, DeformConfig(), body_source=source, workers=args.workers, progress=False)
-        seconds = time.perf_counter() - start
-        run = {"seconds": round(seconds, 1), "s_per_frame": round(seconds / len(dataset.frames), 3),
+        seconds, result = repeat(
+            lambda source=source: run_deform(dataset, DeformConfig(), body_source=source, workers=args.workers,
+                                             progress=False),
+            args.repeats, setup=lambda: forget_deform(dataset))
+        run = {"stage_s": seconds, "s_per_frame_median": round(seconds["median_s"] / len(dataset.frames), 3),
                "load_average_at_start": round(load, 2), "summary": result.summary}
         run.update(evaluate(dataset, capture, source))
         results["runs"][source] = run
-        print(f"[{source}] {run['s_per_frame']} s/frame (load {load:.1f}); surface error all "
+        print(f"[{source}] {run['s_per_frame_median']} s/frame (load {load:.1f}); surface error all "
               f"{run['surface_before_mm']} → {run['surface_after_mm']} mm; garment "
               f"{run['surface_before_garment_mm']} → {run['surface_after_garment_mm']} mm; cloud vs GT "
               f"{run.get('surface_cloud_mm')}; border ratio posed {run['border_motion_ratio_posed']}, "
               f"cloth {run['border_motion_ratio_cloth']}")
+    if args.work is None:
+        shutil.rmtree(work, ignore_errors=True)
     RESULTS.mkdir(exist_ok=True)
     write_text(RESULTS / "deform.json", json.dumps(results, indent=2) + "\n")
     return results

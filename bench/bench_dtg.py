@@ -1,14 +1,21 @@
 """DTG benchmark: tiny-backbone training step time, and quality on a held-out motion.
 
-    python bench/bench_dtg.py [--minutes 4] [--frames 60] [--repeats 5]
+    python bench/bench_dtg.py [--minutes 4] [--frames 60] [--repeats 5] [--skip-quality]
+
+Step time: median, min, max of `--repeats` optimizer steps after one warm-up step, on CPU
+and, when a CUDA device is present, on it (synchronized).
 
 Quality: `dyna synth` captures of one subject (4 cameras at 128², GT textures 128²; the
 demo's 16 cameras only slow the synthesis, GT textures do not depend on them) on two
 training motions and one held-out motion. The tiny DTG (flow) and the regression
 baseline (same net, no noise) train for the given minutes each on the GT texture videos;
-both then generate the held-out motion from its bare-body normal maps. Metrics
-(`avatardyn_models.metrics.dynamics`) compare against the GT at the working resolution,
-over body-part regions (argmax of the texels' LBS part weights). Writes bench/results/dtg.json.
+both then generate the held-out motion from its bare-body normal maps and root rotations.
+Metrics (`avatardyn_models.metrics.dynamics`) compare against the GT at the working
+resolution, over garment regions: the GT garment texels (mean cloth displacement of
+`gt/cloth.npz` above half the 3 mm loose fit) split by body part (argmax of the texels'
+LBS part weights), parts under 16 texels dropped. Reference rows: the identity held
+static, and the GT delayed by one frame (what a correct but late prediction scores).
+Writes bench/results/dtg.json.
 """
 
 from __future__ import annotations
@@ -16,39 +23,46 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import cuda_sync, repeat  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "dtg.json"
 TRAIN_MOTIONS = (("walk", "reach"), ("squat", "wave"))
 HELD_OUT = ("jog", "arm_raise")
 
 
-def step_time(repeats: int, resolution: int = 64, window: int = 16, batch: int = 2) -> dict:
-    """Seconds per optimizer step of the default tiny backbone on random data."""
+def step_time(repeats: int, resolution: int = 64, window: int = 16, batch: int = 2,
+              device: str = "cpu") -> dict:
+    """Seconds per optimizer step of the default tiny backbone on random data on `device`."""
     from avatardyn_models.dtg.backbones import build_backbone
     from avatardyn_models.dtg.data import Batch
     from avatardyn_models.dtg.train import DTGConfig, step_loss
 
-    b = build_backbone("tiny", {"resolution": resolution})
+    b = build_backbone("tiny", {"resolution": resolution}).to(device)
     opt = torch.optim.AdamW(b.parameters(), lr=1e-3)
     R = resolution
     data = Batch(torch.rand(batch, window, 3, R, R), torch.rand(batch, window, 3, R, R), torch.rand(batch, 3, R, R),
-                 torch.rand(batch, 3, R, R), torch.ones(batch, R, R, dtype=torch.bool))
-    gen, times = torch.Generator().manual_seed(0), []
-    for _ in range(repeats + 1):
-        t0 = time.perf_counter()
-        loss = step_loss(b, data, DTGConfig(), gen)
+                 torch.rand(batch, 3, R, R), torch.ones(batch, R, R, dtype=torch.bool),
+                 torch.eye(3).expand(batch, window, 3, 3))
+    data = Batch(*(getattr(data, f).to(device) for f in Batch.__dataclass_fields__))
+    gen, config = torch.Generator().manual_seed(0), DTGConfig()
+
+    def step():
+        loss = step_loss(b, data, config, gen)
         opt.zero_grad()
         loss.backward()
         opt.step()
-        times.append(time.perf_counter() - t0)
-    times = times[1:]
-    return {"resolution": R, "window": window, "batch": batch, "params": sum(p.numel() for p in b.parameters()),
-            "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times)}
+
+    seconds, _ = repeat(cuda_sync(step) if device == "cuda" else step, repeats, warmup=1)
+    return {"device": device, "resolution": R, "window": window, "batch": batch,
+            "params": sum(p.numel() for p in b.parameters()), **seconds}
 
 
 def body_part_regions(body, resolution: int) -> torch.Tensor:
@@ -64,27 +78,42 @@ def body_part_regions(body, resolution: int) -> torch.Tensor:
     return torch.where(valid, soft.argmax(0) + 1, 0)
 
 
-def quality(minutes: float, frames: int, workdir: Path) -> dict:
+def garment_mask(capture: Path, body, resolution: int) -> torch.Tensor:
+    """[r,r] bool: texels whose mean GT cloth displacement exceeds half the loose fit."""
+    import numpy as np
+
+    from avatardyn_models.dtg.backbones.tiny import resize_texture
+    from dynahuman_tools.body.texel_map import TexelMap
+    from dynahuman_tools.synth.dynamics import LOOSE_FIT
+
+    with np.load(capture / "gt" / "cloth.npz", allow_pickle=False) as z:
+        on = (np.linalg.norm(z["cloth"], axis=-1).mean(0) > 0.5 * LOOSE_FIT).astype(np.float32)
+    texels = torch.as_tensor(TexelMap.for_body(body, 128).interpolate(on[:, None]))[..., 0]
+    return resize_texture(texels[None, None].float(), resolution)[0, 0] > 0.5
+
+
+def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = True) -> dict:
     from avatardyn_models.dtg.data import load_sequence
     from avatardyn_models.dtg.sample import generate
     from avatardyn_models.dtg.train import DTGConfig, load_run, train_dtg
-    from avatardyn_models.metrics.dynamics import dynamics_report
+    from avatardyn_models.metrics.dynamics import dynamics_report, garment_regions
     from dynahuman_tools.body import load_body_model
     from dynahuman_tools.synth import preset, synthesize
 
     body = load_body_model("anny")
     caps = []
-    t0 = time.perf_counter()
     for k, motions in enumerate((*TRAIN_MOTIONS, HELD_OUT)):
         out = workdir / f"cap{k}"
         if not (out / "synth.json").is_file():
             synthesize(out, preset("demo", frames=frames, motions=motions, seed=0, cameras=4, resolution=128,
                                    texture_resolution=128, atlas_resolution=128))
         caps.append(out)
-    synth_s = time.perf_counter() - t0
     res, window = 32, 16
-    common = dict(backbone_config={"resolution": res, "patch": 1, "channels": [32, 64, 128]}, window=window,
-                  batch=2, steps=100000, lr=1e-3, warmup=50, ema=0.99, sample_every=0, checkpoint_every=10**9,
+    # patch 2: the UNet runs at 16² (3× faster steps than patch 1 on 2 cores); the residual
+    # at 32² is smooth shading, which pixel-unshuffling keeps exactly.
+    backbone = {"resolution": res, "patch": 2, "channels": [32, 64, 128], "world_normals": world_normals}
+    common = dict(backbone_config=backbone, window=window,
+                  batch=2, steps=100000, lr=2e-3, warmup=10, ema=0.99, sample_every=0, checkpoint_every=10**9,
                   max_minutes=minutes, sample_steps=20)
     runs = {}
     for objective in ("flow", "regression"):
@@ -94,19 +123,24 @@ def quality(minutes: float, frames: int, workdir: Path) -> dict:
         runs[objective] = {"steps": result.step, "seconds": result.seconds,
                            "final_loss": statistics.mean(result.losses[-20:])}
     held = load_sequence(caps[2], body, res)
-    regions = body_part_regions(body, res)
+    regions = garment_regions(body_part_regions(body, res), garment_mask(caps[2], body, res))
     T = len(held)
     out = {}
     for objective in ("flow", "regression"):
         model, cfg = load_run(workdir / objective)
         video = generate(model, held.identity[None], held.identity_normal[None], held.normals[None], steps=20,
-                         window=window, overlap=4, shared_noise=cfg.shared_noise,
+                         root_rotation=held.root_rotation[None], window=window, overlap=4,
+                         shared_noise=cfg.shared_noise,
                          regression=objective == "regression")[0]
         out[objective] = dynamics_report(video, held.color, held.identity, regions)
     static = held.identity[None].expand(T, -1, -1, -1)
     out["static_identity"] = dynamics_report(static, held.color, held.identity, regions)
-    return {"synth_seconds": synth_s, "train": runs, "held_out_motion": "+".join(HELD_OUT),
+    delayed = torch.cat([held.color[:1], held.color[:-1]])
+    out["gt_delayed_1"] = dynamics_report(delayed, held.color, held.identity, regions)
+    return {"regions": {"count": int(regions.max()), "texels": torch.bincount(regions.flatten())[1:].tolist()},
+            "train": runs, "held_out_motion": "+".join(HELD_OUT),
             "train_motions": ["+".join(m) for m in TRAIN_MOTIONS], "frames": frames, "resolution": res,
+            "world_normals": world_normals,
             "metrics": out}
 
 
@@ -117,16 +151,26 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--workdir", type=Path, default=None)
     parser.add_argument("--skip-quality", action="store_true")
+    parser.add_argument("--no-world-normals", action="store_true",
+                        help="ablation: condition on root-normalized normals only")
     args = parser.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
-    result = {"cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+    result = {"notes": [f"step_time: {args.repeats} optimizer steps after a warm-up step",
+                        "quality: one time-budgeted training run per objective; its steps/seconds "
+                        "and metrics are that run's (quality figures, not repeated timings)"],
+              "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
               "load_average": os.getloadavg()[0], "step_time": step_time(args.repeats)}
-    st = result["step_time"]
-    print(f"tiny step ({st['resolution']}², {st['window']} frames × batch {st['batch']}, {st['params']} params): "
-          f"median {st['median_s']:.2f} s (min {st['min_s']:.2f}, max {st['max_s']:.2f})")
+    if torch.cuda.is_available():
+        result["step_time_cuda"] = step_time(args.repeats, device="cuda")
+    for st in (result["step_time"], result.get("step_time_cuda")):
+        if st is not None:
+            print(f"tiny step on {st['device']} ({st['resolution']}², {st['window']} frames × batch "
+                  f"{st['batch']}, {st['params']} params): median {st['median_s']:.3f} s "
+                  f"(min {st['min_s']:.3f}, max {st['max_s']:.3f})")
     if not args.skip_quality:
         with tempfile.TemporaryDirectory() as tmp:
-            result["quality"] = quality(args.minutes, args.frames, args.workdir or Path(tmp))
+            result["quality"] = quality(args.minutes, args.frames, args.workdir or Path(tmp),
+                                        world_normals=not args.no_world_normals)
         print(f"{'model':18s} {'energy×':>8s} {'flicker×':>8s} {'corr':>6s} {'KID':>8s}")
         for name, m in result["quality"]["metrics"].items():
             print(f"{name:18s} {m['energy_ratio']:8.2f} {m['flicker_ratio']:8.2f} "

@@ -6,6 +6,10 @@ normals) and the body is the exact GT (`gt/body.npz` + `gt/cloth.npz`), so the n
 judge the decoder, not the earlier stages. Kept in `--data` (made there once) or a temp
 folder.
 
+Step time: the run's training log holds the cumulative step time every 10 steps; each
+10-step window gives a seconds-per-step value (the first step, with its warm-up, falls
+outside them), reported as median, min and max over the windows.
+
 Both models are trained with the same network, seed, learning rate and number of steps
 (`--steps` each; other processes share the machine, so steps, not seconds, are what is
 equal) on 12 cameras; 4 evenly spaced cameras are held out. "untrained" is the same
@@ -29,6 +33,10 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _data import synth_capture  # noqa: E402
+from _timing import stats  # noqa: E402
 
 from avatardyn_models.ggd.baseline import static_config  # noqa: E402
 from avatardyn_models.ggd.data import GGDData, GGDSource  # noqa: E402
@@ -39,16 +47,25 @@ from dynahuman_tools.io import write_text  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 HELD_OUT = 4
+LOG_EVERY = 10
+
+
+def step_seconds(run_dir: Path) -> dict:
+    """Seconds per step over each logged window of the run's `metrics.jsonl` (median, min, max)."""
+    lines = (run_dir / "metrics.jsonl").read_text(encoding="utf-8").splitlines()
+    train = [r for r in map(json.loads, filter(None, lines)) if r["kind"] == "train"]
+    per_step = [(b["seconds"] - a["seconds"]) / (b["step"] - a["step"]) for a, b in zip(train, train[1:])]
+    return stats(per_step)
 
 
 def _capture(folder: Path) -> tuple[Path, Path]:
     """(capture, dataset) of the demo preset in `folder`, made once."""
     from dynahuman_tools.ingest import ingest
-    from dynahuman_tools.synth import preset, synthesize
+    from dynahuman_tools.synth import preset
 
     capture, dataset = folder / "capture", folder / "dataset"
     if not (capture / "synth.json").is_file():
-        synthesize(capture, preset("demo"), progress=True)
+        capture = synth_capture(preset("demo"), capture)
     if not (dataset / "dataset.json").is_file():
         ingest(capture, dataset, format="easymocap")
     return capture, dataset
@@ -57,7 +74,7 @@ def _capture(folder: Path) -> tuple[Path, Path]:
 def _train_and_eval(source: GGDSource, config: GGDConfig, args, runs: Path, name: str) -> dict:
     train = TrainConfig(name=name, runs_dir=str(runs), steps=args.steps, lr=args.lr, views=args.views,
                         val_cameras=HELD_OUT, image_scale=args.image_scale, val_frame_step=args.eval_step,
-                        checkpoint_every=args.steps, val_every=args.steps, log_every=10,
+                        checkpoint_every=args.steps, val_every=args.steps, log_every=LOG_EVERY,
                         max_seconds=None if args.minutes is None else args.minutes * 60.0,
                         seed=args.seed, vgg19_weights=args.vgg19_weights)
     data = GGDData([source], resolution=config.resolution, kind=config.input, views=args.views,
@@ -67,8 +84,7 @@ def _train_and_eval(source: GGDSource, config: GGDConfig, args, runs: Path, name
     untrained = evaluate(GGDecoder(config), texels, data.validation())
     result = train_ggd([source], config, train, progress=not args.quiet)
     v = result.validation
-    return {"steps": result.step, "train_seconds": round(result.seconds, 1),
-            "seconds_per_step": round(result.seconds / max(result.step, 1), 3),
+    return {"steps": result.step, "step_s": step_seconds(result.run_dir),
             "psnr": round(v["val_psnr"], 3), "ssim": round(v["val_ssim"], 4),
             "eval_views": v["val_views"], "untrained_psnr": round(untrained["psnr"], 3),
             "untrained_ssim": round(untrained["ssim"], 4), "idmrf": result.idmrf_enabled}
@@ -103,6 +119,8 @@ def main(argv: list[str] | None = None) -> dict:
         static = _train_and_eval(source, static_config(config), args, runs, "static")
 
     result = {
+        "notes": [f"step_s: per-step time over the {LOG_EVERY}-step windows of each training run",
+                  "PSNR/SSIM: quality of one training run per model (one value each)"],
         "data": "dyna synth --preset demo (16 cams, 384², 60 frames); GT textures (gt/textures) "
                 "and GT body (gt/body.npz + gt/cloth.npz)",
         "protocol": f"{16 - HELD_OUT} training cameras, {HELD_OUT} held out; every "
@@ -122,10 +140,11 @@ def main(argv: list[str] | None = None) -> dict:
         "cores": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
     }
-    print(f"{'model':<24}{'steps':>7}{'train s':>9}{'s/step':>8}{'PSNR':>8}{'SSIM':>8}"
+    print(f"{'model':<24}{'steps':>7}{'s/step':>8}{'min':>7}{'max':>7}{'PSNR':>8}{'SSIM':>8}"
           f"{'PSNR@0':>8}{'SSIM@0':>8}")
     for label, r in (("dynamic texture", dynamic), ("static texture baseline", static)):
-        print(f"{label:<24}{r['steps']:>7}{r['train_seconds']:>9}{r['seconds_per_step']:>8}"
+        t = r["step_s"]
+        print(f"{label:<24}{r['steps']:>7}{t['median_s']:>8.3f}{t['min_s']:>7.3f}{t['max_s']:>7.3f}"
               f"{r['psnr']:>8.2f}{r['ssim']:>8.3f}{r['untrained_psnr']:>8.2f}{r['untrained_ssim']:>8.3f}")
     write_text(args.out, json.dumps(result, indent=2) + "\n")
     return result

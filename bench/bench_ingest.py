@@ -17,12 +17,14 @@ import os
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import repeat
 
 from dynahuman_tools.calib import write_cameras_json
 from dynahuman_tools.camera import look_at
@@ -64,21 +66,13 @@ def make_capture(root: Path, n_cams: int, n_frames: int, size: int) -> None:
 def time_runs(src: Path, out: Path, repeats: int, **kw) -> dict:
     """Median/min/max wall time of `repeats` fresh ingests, after one untimed warm-up run
     (first imports, codec initialisation, page cache)."""
-    seconds = []
-    for i in range(repeats + 1):
-        shutil.rmtree(out, ignore_errors=True)
-        t0 = time.perf_counter()
-        ds = ingest(src, out, format="folders", calib=src / "cameras.json", progress=False, **kw)
-        if i > 0:
-            seconds.append(time.perf_counter() - t0)
+    seconds, ds = repeat(lambda: ingest(src, out, format="folders", calib=src / "cameras.json",
+                                        progress=False, **kw),
+                         repeats, warmup=1, setup=lambda: shutil.rmtree(out, ignore_errors=True))
     views = len(ds.frames) * len(ds.camera_names)
-    s = np.array(seconds)
-    return {
-        "median_s": float(np.median(s)), "min_s": float(s.min()), "max_s": float(s.max()),
-        "frame_views": views,
-        "frame_views_per_s_median": float(views / np.median(s)),
-        "frame_views_per_s_best": float(views / s.min()),
-    }
+    return {**seconds, "frame_views": views,
+            "frame_views_per_s_median": views / seconds["median_s"],
+            "frame_views_per_s_best": views / seconds["min_s"]}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -92,9 +86,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     with tempfile.TemporaryDirectory(prefix="bench-ingest-") as tmp:
         tmp = Path(tmp)
-        t0 = time.perf_counter()
         make_capture(tmp / "src", args.cameras, args.frames, args.size)
-        setup_s = time.perf_counter() - t0
         runs = {}
         for kind in ("jpeg", "mp4"):
             for masks in ("none", "copy"):
@@ -109,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
         "cameras": args.cameras, "frames": args.frames, "size": args.size, "repeats": args.repeats,
         "cores": os.cpu_count(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
         "load_average_1min": os.getloadavg()[0],
-        "output": "JPEG q95", "capture_setup_s": setup_s, "runs": runs,
+        "output": "JPEG q95", "runs": runs,
     }
     RESULTS.mkdir(exist_ok=True)
     write_json(RESULTS / "ingest.json", result)

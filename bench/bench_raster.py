@@ -3,11 +3,11 @@
 A ring of cameras around the body at mid-height, the body's height filling 90% of the
 frame. Times `rasterize` (ids, barycentrics, depth; output allocation included) for one
 view on one thread and for 16 views on two threads, with and without back-face culling,
-plus 16 views overwriting reused buffers (`out=`) and the JIT time of a fresh process
-(cold numba cache and warm cache). Falls back to an icosphere (20,480 faces) when
+plus 16 views overwriting reused buffers (`out=`) and the JIT time of `--jit-repeats`
+fresh processes (cold numba cache and warm cache). Falls back to an icosphere (20,480 faces) when
 `anny` cannot be loaded. Writes `bench/results/raster.json`.
 
-    PYTHONPATH=. python bench/bench_raster.py [--repeats 30] [--size 512]
+    PYTHONPATH=. python bench/bench_raster.py [--repeats 30] [--size 512] [--jit-repeats 3]
 """
 
 from __future__ import annotations
@@ -17,8 +17,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
-import time
 from functools import partial
 from pathlib import Path
 
@@ -26,6 +24,9 @@ import numba
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import jit_stats, repeat
 
 from dynahuman_tools.camera import look_at
 from dynahuman_tools.io import write_text
@@ -72,23 +73,12 @@ def timings(fn, repeats: int) -> dict:
     Other work on the machine inflates wall time; CPU time (all threads) does not
     count waiting for a core, so it bounds the uncontended cost from above.
     """
-    wall, cpu = [], []
-    for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.process_time() - c0)
-    wall, cpu = np.array(wall) * 1e3, np.array(cpu) * 1e3
-    return {
-        "median_ms": float(np.median(wall)),
-        "min_ms": float(wall.min()),
-        "max_ms": float(wall.max()),
-        "cpu_median_ms": float(np.median(cpu)),
-    }
+    return repeat(fn, repeats, unit="ms", cpu=True)[0]
 
 
 def per_view(t: dict, views: int) -> dict:
-    return {k.replace("_ms", "_ms_per_view"): v / views for k, v in t.items()}
+    return {(k.replace("_ms", "_ms_per_view") if "_ms" in k else k): (v / views if "_ms" in k else v)
+            for k, v in t.items()}
 
 
 _JIT_SNIPPET = """
@@ -118,14 +108,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--jit-repeats", type=int, default=3)
     args = ap.parse_args(argv)
 
     verts, faces, mesh = body_mesh()
     cams = camera_ring(verts, 16, args.size)
-    with tempfile.TemporaryDirectory() as cold:
-        jit_cold = jit_seconds(cold)
-    jit_seconds(None)  # fills the default cache if this is the first run
-    jit_cached = jit_seconds(None)
+    jit_cold, jit_cached = jit_stats(jit_seconds, args.jit_repeats)
 
     res = {
         "mesh": mesh,
@@ -155,7 +143,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     print(
         f"mesh {mesh} ({len(faces)} triangles) at {args.size}², coverage {res['coverage']:.1%}; "
-        f"JIT cold {jit_cold:.2f} s, cached {jit_cached:.2f} s"
+        f"JIT cold {jit_cold['median_s']:.2f} s, cached {jit_cached['median_s']:.2f} s"
     )
     print(f"{'run':40s} {'median':>8s} {'min':>8s} {'max':>8s} {'cpu':>8s}  ms/view")
     keys = ("median", "min", "max", "cpu_median")

@@ -3,9 +3,11 @@
 Accuracy: distance of each reconstructed point to the GT surface. Completeness: distance
 of GT surface samples to the nearest reconstructed point. Both are point-to-plane
 distances against a dense sampling of the other side, which is exact to well under a
-millimetre at the sampling density used here.
+millimetre at the sampling density used here. Speed: `--repeats` runs of the stage, each on
+a fresh copy of the ingested dataset (median, min, max); the accuracy figures are those of
+the last run (the reconstruction is deterministic).
 
-    python bench/bench_reconstruct.py [--preset demo] [--frames 6] [--workers 2]
+    python bench/bench_reconstruct.py [--preset demo] [--frames 6] [--workers 2] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -13,9 +15,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +26,9 @@ import trimesh
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import repeat  # noqa: E402
 
 from dynahuman_tools.dataset import Dataset  # noqa: E402
 from dynahuman_tools.ingest import ingest  # noqa: E402
@@ -57,14 +62,23 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--voxel", type=float, default=ReconConfig.voxel)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="bench-recon-"))
     synthesize(work / "capture", preset(args.preset, frames=args.frames))
-    ds = ingest(work / "capture", work / "dataset", format="easymocap", workers=args.workers)
-    ds = Dataset.open(work / "dataset")
-    start = time.perf_counter()
-    report = reconstruct(ds, ReconConfig(voxel=args.voxel), workers=args.workers, progress=False)
-    seconds = time.perf_counter() - start
+    ingest(work / "capture", work / "ingested", format="easymocap", workers=args.workers)
+
+    def fresh_copy():
+        shutil.rmtree(work / "dataset", ignore_errors=True)
+        shutil.copytree(work / "ingested", work / "dataset")
+
+    def run():
+        ds = Dataset.open(work / "dataset")
+        reconstruct(ds, ReconConfig(voxel=args.voxel), workers=args.workers, progress=False)
+        return ds
+
+    seconds, ds = repeat(run, args.repeats, setup=fresh_copy)
+    frames = len(ds.frames)
     acc, comp = [], []
     for frame in ds.frames:
         cloud = read_point_cloud(cloud_path(ds, frame))
@@ -73,18 +87,21 @@ def main(argv: list[str] | None = None) -> dict:
         comp.append(completeness(cloud.points, gt))
     acc, comp = np.concatenate(acc) * 1000, np.concatenate(comp) * 1000
     result = {
+        "notes": [f"stage_s: {args.repeats} runs on fresh copies of the dataset",
+                  "accuracy/completeness: quality of the last run's clouds (one value, not a timing)"],
         "preset": args.preset,
         "frames": len(ds.frames),
         "cameras": len(ds.camera_names),
         "voxel_m": args.voxel,
         "accuracy_mm": {"median": float(np.median(acc)), "p90": float(np.percentile(acc, 90))},
         "completeness_mm": {"median": float(np.median(comp)), "p90": float(np.percentile(comp, 90))},
-        "seconds_per_frame": seconds / max(report.done, 1),
+        "stage_s": seconds,
+        "s_per_frame_median": seconds["median_s"] / frames,
         "workers": args.workers,
         "cores": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
     }
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(work, ignore_errors=True)
     write_json(RESULTS / "reconstruct.json", result)
     print(json.dumps(result, indent=2))
     return result

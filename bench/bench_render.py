@@ -4,15 +4,18 @@ Two scenes on the Anny body (Z-up, rest pose, seen from the front at 2.8 m, the 
 ~203 px tall at 256²): 40k texel Gaussians at 256² and 10k at 128², each Gaussian a
 flat disc sitting on a body texel with an on-screen standard deviation of 0.5–1.5 px
 (1–3 px across). Times the numba `cpu` backend (median/min/max of repeats; loss =
-weighted sum of rgb, alpha, depth; backward to all parameters) and, once per scene, the
-pure-torch reference, in the same run. Also the JIT time of a fresh process with a cold
-and with a warm numba cache. Other jobs may share the machine: read min beside median.
+weighted sum of rgb, alpha, depth; backward to all parameters) and the pure-torch
+reference (`--reference-repeats`, it is slow), in the same run. Also the JIT time of a
+fresh process with a cold and with a warm numba cache (`--jit-repeats` processes each).
+With a CUDA device, also the `cuda` backend (gsplat) on the same scenes, synchronized.
+Other jobs may share the machine: read min beside median.
 Falls back to points on a capsule man when `anny` cannot be loaded. On an overloaded
 machine, OpenMP's spinning workers waste the cores: `OMP_WAIT_POLICY=PASSIVE` or
 `NUMBA_NUM_THREADS=1` then give lower wall times than two spinning threads.
 Writes `bench/results/render.json`.
 
-    PYTHONPATH=. python bench/bench_render.py [--repeats 20] [--skip-reference]
+    PYTHONPATH=. python bench/bench_render.py [--repeats 20] [--reference-repeats 3]
+        [--jit-repeats 3] [--skip-reference]
 """
 
 from __future__ import annotations
@@ -21,8 +24,6 @@ import argparse
 import os
 import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 import numba
@@ -30,6 +31,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import cuda_sync, jit_stats, repeat  # noqa: E402
 
 from avatardyn_models.gaussians import CameraBatch, Gaussians, render  # noqa: E402
 from dynahuman_tools.camera import look_at  # noqa: E402
@@ -130,16 +134,7 @@ def timings(fn, repeats: int) -> dict:
     uncontended single-core cost; wall time on an idle machine lies between it and
     CPU time / threads.
     """
-    wall, cpu = [], []
-    for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.process_time() - c0)
-    wall, cpu = np.array(wall) * 1e3, np.array(cpu) * 1e3
-    return {"median_ms": float(np.median(wall)), "min_ms": float(wall.min()),
-            "max_ms": float(wall.max()), "cpu_median_ms": float(np.median(cpu)),
-            "repeats": repeats}
+    return repeat(fn, repeats, unit="ms", cpu=True)[0]
 
 
 _JIT_SNIPPET = """
@@ -166,34 +161,66 @@ def jit_seconds(cache_dir: str | None) -> float:
 
 
 def measure(g: Gaussians, cams: CameraBatch, size: int, args) -> dict:
-    """cpu forward+backward and forward-only timings, and one reference forward+backward."""
+    """cpu forward+backward and forward-only timings, reference forward+backward, and the
+    cuda backend's when a GPU is present."""
     forward_backward(g, cams, size, "cpu")
     out = {"cpu": timings(lambda: forward_backward(g, cams, size, "cpu"), args.repeats)}
     with torch.no_grad():
         out["cpu_forward_only"] = timings(lambda: render(g, cams, size, size, backend="cpu"),
                                           args.repeats)
     if not args.skip_reference:
-        out["reference"] = timings(lambda: forward_backward(g, cams, size, "reference"), 1)
+        out["reference"] = timings(lambda: forward_backward(g, cams, size, "reference"),
+                                   args.reference_repeats)
+        out["reference_over_cpu"] = out["reference"]["median_ms"] / out["cpu"]["median_ms"]
+    if torch.cuda.is_available():
+        out["cuda"] = measure_cuda(g, cams, size, args.repeats)
+    return out
+
+
+def measure_cuda(g: Gaussians, cams: CameraBatch, size: int, repeats: int) -> dict:
+    """gsplat forward+backward and forward-only on the first CUDA device (ms), or why not."""
+    from dynahuman_tools.errors import DynaError
+
+    g, cams = g.to("cuda"), cams.to("cuda")
+    fwd_bwd = cuda_sync(lambda: forward_backward(g, cams, size, "cuda"))
+
+    def forward():
+        with torch.no_grad():
+            return render(g, cams, size, size, backend="cuda")
+
+    try:
+        out = {"device": torch.cuda.get_device_name(0),
+               "forward_backward": repeat(fwd_bwd, repeats, warmup=3, unit="ms")[0]}
+    except DynaError as err:  # gsplat not installed: say so in the table, keep the CPU figures
+        return {"error": str(err).splitlines()[0][:60]}
+    out["forward_only"] = repeat(cuda_sync(forward), repeats, warmup=1, unit="ms")[0]
     return out
 
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--reference-repeats", type=int, default=3)
+    ap.add_argument("--jit-repeats", type=int, default=3)
     ap.add_argument("--skip-reference", action="store_true")
+    ap.add_argument("--scenes", default="40000x256,10000x128",
+                    help="COUNTxSIZE,... (texel map resolution = SIZE)")
     args = ap.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", 2)))
 
-    with tempfile.TemporaryDirectory() as cold:
-        jit_cold = jit_seconds(cold)
-    jit_seconds(None)
-    res = {"cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+    jit_cold, jit_warm = jit_stats(jit_seconds, args.jit_repeats)
+    res = {"notes": [f"cpu backend: {args.repeats} repeats; reference: {args.reference_repeats} (slow); "
+                     f"JIT: {args.jit_repeats} fresh processes each"],
+           "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
            "numba_threads": numba.get_num_threads(),
+           "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
            "load_average_1min_at_start": os.getloadavg()[0],
-           "jit_cold_cache_s": jit_cold, "jit_warm_cache_s": jit_seconds(None), "scenes": {}}
+           "jit_cold_cache_s": jit_cold, "jit_warm_cache_s": jit_warm, "scenes": {}}
     rows = []
-    for count, size, texels, goal in ((40000, 256, 256, 50.0), (10000, 128, 128, 12.0)):
-        g, cam, info = scene(count, size, texels)
+    goals = {(40000, 256): 50.0, (10000, 128): 12.0}
+    for count, size in (tuple(int(v) for v in spec.split("x")) for spec in args.scenes.split(",")):
+        goal = goals.get((count, size), float("nan"))
+        g, cam, info = scene(count, size, size)
         entry = {**info, "gaussians": count, "size": size, "goal_ms": goal,
                  **measure(g, CameraBatch.from_cameras([cam]), size, args)}
         res["scenes"][f"{count // 1000}k@{size}"] = entry
@@ -206,7 +233,12 @@ def main(argv: list[str] | None = None) -> dict:
           f"{'reference':>10} {'goal':>6}  (ms)")
     for name, med, mn, cpu, fwd, ref, goal in rows:
         print(f"{name:>10} {med:12.1f} {mn:8.1f} {cpu:9.1f} {fwd:8.1f} {ref:10.0f} {goal:6.0f}")
-    print(f"JIT: cold cache {jit_cold:.1f} s, warm cache {res['jit_warm_cache_s']:.2f} s; "
+    for name, entry in res["scenes"].items():
+        if "cuda" in entry:
+            c = entry["cuda"]
+            print(f"{name:>10} cuda: " + (c["error"] if "error" in c else
+                  f"fwd+bwd {c['forward_backward']['median_ms']:.2f} ms, fwd {c['forward_only']['median_ms']:.2f} ms"))
+    print(f"JIT: cold cache {jit_cold['median_s']:.1f} s, warm cache {jit_warm['median_s']:.2f} s; "
           f"load avg {res['load_average_1min_at_start']:.1f}")
     write_json(RESULTS / "render.json", res)
     return res

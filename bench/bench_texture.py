@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -42,6 +43,10 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _data import synth_capture  # noqa: E402
+from _timing import repeat  # noqa: E402
 
 from dynahuman_tools.body.texel_map import TexelMap  # noqa: E402
 from dynahuman_tools.dataset import Dataset  # noqa: E402
@@ -77,11 +82,12 @@ def prepare(data: Path, atlas: int | None = None) -> tuple[Dataset, Path]:
     """The demo capture (albedo atlas `atlas`², default the preset's) and its dataset
     under `data` (made once)."""
     from dynahuman_tools.ingest import ingest
-    from dynahuman_tools.synth import preset, synthesize
+    from dynahuman_tools.synth import preset
 
-    capture, root = data / "capture", data / "dataset"
-    if not (capture / "synth.json").is_file():
-        synthesize(capture, preset("demo", atlas_resolution=atlas))
+    fallback, root = data / "capture", data / "dataset"
+    # A capture already in --data is used as it is (whatever made it).
+    capture = fallback if (fallback / "synth.json").is_file() else synth_capture(
+        preset("demo", atlas_resolution=atlas), fallback)
     if not (root / "dataset.json").is_file():
         ingest(capture, root, format="easymocap", progress=False)
     return Dataset.open(root), capture
@@ -234,13 +240,17 @@ def measure_files(capture: Path, count: int, repeats: int, config: SolveConfig) 
     from dynahuman_tools.ingest import ingest
 
     work = tempfile.TemporaryDirectory(prefix="bench-texture-stage-")
-    ds = ingest(capture, Path(work.name) / "dataset", format="easymocap", frames=f"0:{count}",
-                progress=False)
-    frames = ds.frames
+    root = Path(work.name) / "dataset"
     embed = EmbedConfig(resolution=R, views=16, body_source="gt", solve=config)
-    t0 = time.perf_counter()
-    result = run_embed_textures(ds, embed, frames=frames, progress=False)
-    stage_s = time.perf_counter() - t0
+    fresh = {}
+
+    def fresh_dataset():
+        shutil.rmtree(root, ignore_errors=True)
+        fresh["ds"] = ingest(capture, root, format="easymocap", frames=f"0:{count}", progress=False)
+
+    stage_s, result = repeat(lambda: run_embed_textures(fresh["ds"], embed, frames=fresh["ds"].frames,
+                                                        progress=False), repeats, setup=fresh_dataset)
+    ds, frames = fresh["ds"], fresh["ds"].frames
     folder = result.folder
     sizes = [(folder / f"{f:06d}.exr").stat().st_size for f in result.frames]
     layers = read_exr(folder / f"{result.frames[0]:06d}.exr")
@@ -266,7 +276,8 @@ def measure_files(capture: Path, count: int, repeats: int, config: SolveConfig) 
                 runs.append((len(video) // 8 * 8) / (time.perf_counter() - t0))
         rates[f"prefetch_{prefetch}"] = _stats(runs)
     out = {
-        "stage_frames": len(result.frames), "stage_s_per_frame": stage_s / len(result.frames),
+        "stage_frames": len(result.frames), "stage_s": stage_s,
+        "stage_s_per_frame_median": stage_s["median_s"] / len(result.frames),
         "zip_bytes_per_frame": _stats(sizes), "zip_color_only_bytes": color_zip,
         "dwab_bytes_per_frame": dwab_bytes,
         "dwab_color_max_abs_error": float(np.abs(back["color"] - layers["color"])[mask].max()),
@@ -312,6 +323,9 @@ def main(argv: list[str] | None = None) -> dict:
     out = {
         "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
         "note": "machine shared with other processes: medians of repeats",
+        "notes": ["speed, EXR write, stage, TextureVideo read: medians of --repeats runs (per eval frame)",
+                  "solver_vs_adam: one timed solve per frame, median ratio over 3 frames",
+                  "PSNR figures: quality (deterministic, one value each)"],
         "data": f"dyna synth --preset demo (16 cams, 384², {args.atlas or 1024}² albedo atlas, "
                 "JPEG q95) → ingest (JPEG q95 again); body = GT",
         "config": {"resolution": R, "prior": args.prior, "damping": args.damping,
@@ -353,7 +367,7 @@ def _print(out: dict) -> None:
           f"(Adam iterations: {[r['adam_iterations'] for r in b['frames']]})")
     print(f"  EXR/frame: ZIP {f['zip_bytes_per_frame']['median'] / 1e3:.0f} KB (7 ch), DWAB "
           f"{f['dwab_bytes_per_frame'] / 1e3:.0f} KB (colour PSNR vs ZIP {f['dwab_color_psnr_vs_zip']:.1f} dB); "
-          f"stage {f['stage_s_per_frame'] * 1e3:.0f} ms/frame")
+          f"stage {f['stage_s_per_frame_median'] * 1e3:.0f} ms/frame")
     r = f["video_read_frames_per_s"]
     print(f"  TextureVideo read: {r['prefetch_0']['median']:.0f} frames/s, prefetch 4: "
           f"{r['prefetch_4']['median']:.0f} frames/s")

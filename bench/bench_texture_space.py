@@ -15,13 +15,15 @@ import json
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import repeat
 
 from dynahuman_tools.body import load_body_model
 from dynahuman_tools.body.texel_map import TexelMap
@@ -33,14 +35,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def timings(fn, repeats: int) -> dict:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    ts = np.array(ts) * 1e3
-    return {"median_ms": float(np.median(ts)), "min_ms": float(ts.min()), "max_ms": float(ts.max())}
+    """Median, min, max wall time in ms of `repeats` calls after one warm-up call."""
+    return repeat(fn, repeats, warmup=1, unit="ms")[0]
 
 
 def bench_build(body, repeats: int) -> dict:

@@ -13,23 +13,32 @@ MPJPE is over all joints of the body model, against the GT pose and shape. Borde
 continuity: the mean per-vertex motion between consecutive frames at each chunk border
 (the first frame of each overlap and the frame after it), divided by its median elsewhere.
 
+Speed: `--repeats` runs of `dyna track` per sequence, each on a fresh copy of the prepared
+dataset (median, min, max); the errors are those of the last run (a quality figure).
+
     PYTHONPATH=. .venv/bin/python bench/bench_track.py [--skip-demo] [--skip-long] [--frames 300]
+        [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from _data import synth_capture  # noqa: E402
+from _timing import repeat  # noqa: E402
+
 RESULTS = ROOT / "bench" / "results" / "track.json"
 
 
@@ -85,18 +94,28 @@ def border_ratio(body, result, config) -> dict:
             "border_frames": borders}
 
 
-def run_track(root: Path, config, workers: int) -> tuple[float, object]:
+def run_track(prepared: Path, root: Path, config, workers: int, repeats: int) -> tuple[dict, object]:
+    """Timings of `repeats` tracks, each on a fresh copy of `prepared` at `root`; last result."""
     from dynahuman_tools.dataset import Dataset
     from dynahuman_tools.track import read_track_result, track
 
-    start = time.perf_counter()
-    report = track(Dataset.open(root), config, workers=workers, progress=False)
-    seconds = time.perf_counter() - start
-    assert report.ok, report.steps
+    def fresh_copy():
+        shutil.rmtree(root, ignore_errors=True)
+        shutil.copytree(prepared, root)
+
+    def run():
+        report = track(Dataset.open(root), config, workers=workers, progress=False)
+        assert report.ok, report.steps
+
+    seconds, _ = repeat(run, repeats, setup=fresh_copy)
     return seconds, read_track_result(root / "track" / "body.npz")
 
 
-def bench_long(frames: int, work: Path, workers: int) -> dict:
+def _speed(seconds: dict, frames: int) -> dict:
+    return {"frames": frames, "track_s": seconds, "s_per_frame_median": round(seconds["median_s"] / frames, 3)}
+
+
+def bench_long(frames: int, work: Path, workers: int, repeats: int) -> dict:
     from dynahuman_tools.body import load_body_model
     from dynahuman_tools.camera import look_at
     from dynahuman_tools.dataset import Dataset
@@ -110,7 +129,7 @@ def bench_long(frames: int, work: Path, workers: int) -> dict:
     shape = np.array([0.35, 0.45, 0.6, 0.55, 0.4, 0.55], np.float32)
     seq = synthetic_sequence(body, frames, ("walk", "squat", "turn", "reach"), shape=shape,
                              marker_noise=0.01, point_noise=0.004, points=3000, seed=11)
-    root = work / "long"
+    root = work / "long_prepared"
     camera = look_at("cam0", np.array([0.0, -4.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, 1.0]),
                      focal=300.0, width=64, height=64)
     Dataset.create(root, subject="long", fps=30.0, frames=list(range(frames)), cameras={"cam0": camera},
@@ -121,27 +140,22 @@ def bench_long(frames: int, work: Path, workers: int) -> dict:
         write_point_cloud(root / "recon" / f"{f:06d}.ply",
                           PointCloud(scan.points, scan.normals, np.zeros_like(scan.points, np.uint8)))
     config = TrackConfig()
-    seconds, result = run_track(root, config, workers)
-    return {"frames": frames, "marker_noise_m": 0.01, "seconds": round(seconds, 2),
-            "s_per_frame": round(seconds / frames, 3), "mpjpe_mm": step_mpjpe(body, root, seq.joints),
+    seconds, result = run_track(root, work / "long", config, workers, repeats)
+    return {**_speed(seconds, frames), "marker_noise_m": 0.01, "mpjpe_mm": step_mpjpe(body, work / "long", seq.joints),
             "border": border_ratio(body, result, config)}
 
 
-def bench_demo(work: Path, noise: float, workers: int) -> dict:
+def bench_demo(work: Path, noise: float, workers: int, repeats: int, preset: str) -> dict:
     from dynahuman_tools.body import load_body_model
     from dynahuman_tools.io import write_npz
+    from dynahuman_tools.synth import preset as synth_preset
     from dynahuman_tools.track import TrackConfig
 
-    capture, root = work / "demo_capture", work / "demo"
-    timings = {}
-    for name, args in (("synth", ("synth", str(capture), "--preset", "demo")),
-                       ("ingest", ("ingest", str(capture), str(root), "--format", "easymocap")),
-                       ("markers", ("markers", str(root), "--detector", "gt", "--gt",
-                                    str(capture / "gt" / "markers3d.npz"))),
-                       ("reconstruct", ("reconstruct", str(root), "--workers", "2"))):
-        start = time.perf_counter()
+    capture, root = synth_capture(synth_preset(preset), work / "demo_capture"), work / "demo_prepared"
+    for args in (("ingest", str(capture), str(root), "--format", "easymocap"),
+                 ("markers", str(root), "--detector", "gt", "--gt", str(capture / "gt" / "markers3d.npz")),
+                 ("reconstruct", str(root), "--workers", "2")):
         _dyna(*args)
-        timings[name] = round(time.perf_counter() - start, 1)
     markers_path = root / "markers" / "markers3d.npz"
     with np.load(markers_path) as z:
         arrays = {k: z[k] for k in z.files}
@@ -152,12 +166,10 @@ def bench_demo(work: Path, noise: float, workers: int) -> dict:
     body = load_body_model("anny")
     gt_joints = _joints(body, gt["pose"], gt["shape"], gt["transl"])
     config = TrackConfig()
-    seconds, result = run_track(root, config, workers)
-    frames = len(result.frames)
-    return {"frames": frames, "marker_noise_m": noise, "seconds": round(seconds, 2),
-            "s_per_frame": round(seconds / frames, 3), "mpjpe_mm": step_mpjpe(body, root, gt_joints),
-            "median_points_step3_mm": round(float(np.nanmedian(result.residuals["residual_points_step3"])) * 1000, 2),
-            "pipeline_seconds": timings}
+    seconds, result = run_track(root, work / "demo", config, workers, repeats)
+    return {**_speed(seconds, len(result.frames)), "preset": preset, "marker_noise_m": noise,
+            "mpjpe_mm": step_mpjpe(body, work / "demo", gt_joints),
+            "median_points_step3_mm": round(float(np.nanmedian(result.residuals["residual_points_step3"])) * 1000, 2)}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -167,15 +179,19 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--skip-long", action="store_true", help="skip the long synthetic sequence")
     parser.add_argument("--noise", type=float, default=0.01, help="marker noise (m) on the demo")
     parser.add_argument("--workers", type=int, default=2, help="track worker processes (steps 2, 3)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed track runs per sequence")
+    parser.add_argument("--preset", default="demo", help="synth preset of the rendered sequence")
     args = parser.parse_args(argv)
-    results = {"cores": os.cpu_count(), "workers": args.workers,
+    results = {"notes": [f"track_s: {args.repeats} runs per sequence on fresh copies of its dataset",
+                         "MPJPE, residuals, border ratio: quality of the last run (one value, not a timing)"],
+               "cores": os.cpu_count(), "workers": args.workers,
                "torch_threads": "1 per process (dynahuman_tools.track.stage.single_threaded)",
                "load_average_at_start": round(os.getloadavg()[0], 2)}
     with tempfile.TemporaryDirectory(prefix="bench_track_") as tmp:
         if not args.skip_long:
-            results["long"] = bench_long(args.frames, Path(tmp), args.workers)
+            results["long"] = bench_long(args.frames, Path(tmp), args.workers, args.repeats)
         if not args.skip_demo:
-            results["demo"] = bench_demo(Path(tmp), args.noise, args.workers)
+            results["demo"] = bench_demo(Path(tmp), args.noise, args.workers, args.repeats, args.preset)
     results["load_average_at_end"] = round(os.getloadavg()[0], 2)
     print(f"{'sequence':<8} {'frames':>6} {'s/frame':>8} {'MPJPE step1/2/3 (mm)':>24} {'border ratio':>13}")
     for name in ("long", "demo"):
@@ -183,7 +199,7 @@ def main(argv: list[str] | None = None) -> dict:
             r = results[name]
             m = r["mpjpe_mm"]
             ratio = r.get("border", {}).get("ratio")
-            print(f"{name:<8} {r['frames']:>6} {r['s_per_frame']:>8.3f} "
+            print(f"{name:<8} {r['frames']:>6} {r['s_per_frame_median']:>8.3f} "
                   f"{m['step1']:>8} /{m['step2']:>6} /{m['step3']:>6} {str(ratio):>13}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     from dynahuman_tools.io import write_json

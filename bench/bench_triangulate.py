@@ -3,9 +3,10 @@
 Synthetic camera rings (8, 16 and 40 views, 1000² px, f = 900 px, radius 3 m), points in
 a body-sized box, 1 px Gaussian pixel noise and 20% outlier observations (30-200 px off).
 pycolmap runs `estimate_triangulation` point by point with pixel reprojection residuals
-and the same threshold. With `--detector-dataset DS` (an ingested `dyna synth` capture),
+and the same threshold. Both are timed `--repeats` times (median, min, max). With
+`--detector-dataset DS` (an ingested `dyna synth` capture),
 also runs `dyna markers --detector mediapipe` on it and reports the per-keypoint 3D error
-against the GT markers. Writes `bench/results/triangulate.json`.
+against the GT markers (one run: an optional quality check). Writes `bench/results/triangulate.json`.
 
     PYTHONPATH=. python bench/bench_triangulate.py [--points 20000] [--repeats 3]
         [--detector-dataset data/demo --detector-frames 0:60:6]
@@ -24,6 +25,9 @@ import numba
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import repeat
 
 from dynahuman_tools.camera import look_at
 from dynahuman_tools.io import write_text
@@ -70,15 +74,6 @@ def pycolmap_triangulate(kp: np.ndarray, cams, thresh: float) -> np.ndarray:
     return out
 
 
-def _timed(fn, repeats: int):
-    times, result = [], None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t)
-    return result, times
-
-
 def _errors(est: np.ndarray, gt: np.ndarray) -> dict:
     e = np.linalg.norm(est - gt, axis=1) * 1000
     e = np.where(np.isfinite(e), e, np.inf)
@@ -90,7 +85,7 @@ def run_case(views: int, n: int, colmap_n: int, repeats: int, thresh: float, see
     rng = np.random.default_rng(seed)
     cams = ring(views)
     points, kp = observations(cams, n, rng, noise=1.0, outlier_rate=0.2)
-    tri, t_ours = _timed(lambda: triangulate_cameras(kp, cams, reproj_thresh=thresh), repeats)
+    t_ours, tri = repeat(lambda: triangulate_cameras(kp, cams, reproj_thresh=thresh), repeats)
     est = np.where(tri.accepted[:, None], tri.points, np.nan)
     # The synthetic confidences carry no information, so weighting by them costs a little
     # accuracy; with unit confidences the refit is the plain (unweighted) estimate.
@@ -98,15 +93,14 @@ def run_case(views: int, n: int, colmap_n: int, repeats: int, thresh: float, see
     unit[..., 2] = 1.0
     tri_unit = triangulate_cameras(unit, cams, reproj_thresh=thresh)
     sub = slice(0, colmap_n)
-    col, t_col = _timed(lambda: pycolmap_triangulate(kp[sub], cams, thresh), 1)
+    t_col, col = repeat(lambda: pycolmap_triangulate(kp[sub], cams, thresh), repeats)
     return {
         "views": views, "points": n, "noise_px": 1.0, "outlier_rate": 0.2, "thresh_px": thresh,
-        "ours": {**_errors(est, points), "points_per_s": n / float(np.median(t_ours)),
-                 "seconds": {"median": float(np.median(t_ours)), "min": min(t_ours), "max": max(t_ours)}},
+        "ours": {**_errors(est, points), "points_per_s": n / t_ours["median_s"], "seconds": t_ours},
         "ours_same_points_as_pycolmap": _errors(est[sub], points[sub]),
         "ours_unit_confidence": _errors(np.where(tri_unit.accepted[:, None], tri_unit.points, np.nan), points),
         "pycolmap": {**_errors(col, points[sub]), "points": colmap_n,
-                     "points_per_s": colmap_n / t_col[0], "seconds": t_col[0]},
+                     "points_per_s": colmap_n / t_col["median_s"], "seconds": t_col},
     }
 
 
@@ -153,7 +147,9 @@ def main(argv: list[str] | None = None) -> dict:
     # A first call compiles (or loads the cached) numba kernel outside the timings.
     triangulate_cameras(np.zeros((1, 2, 3)), ring(2))
     cases = [run_case(v, args.points, args.colmap_points, args.repeats, args.thresh) for v in (8, 16, 40)]
-    result = {"cores": os.cpu_count(), "omp_threads": os.environ.get("OMP_NUM_THREADS"),
+    result = {"notes": ["errors: quality (deterministic given the seed); points_per_s from median seconds",
+                        "detector (opt-in, --detector-dataset): one run"],
+              "cores": os.cpu_count(), "omp_threads": os.environ.get("OMP_NUM_THREADS"),
               "numba_threads": numba.get_num_threads(), "repeats": args.repeats, "cases": cases}
     if args.detector_dataset:
         result["detector"] = detector_case(args.detector_dataset, args.detector_frames)
