@@ -202,3 +202,57 @@ def test_amass_motion_files_load_as_smplx_and_are_refused_by_anny(tmp_path, anny
     with pytest.raises(DynaError, match="amass.npz") as err:
         load_motion(path, anny_body)
     assert "smplx" in str(err.value)
+
+
+def _zero_pose_avatar(demo_run, path):
+    """A 3DGS avatar of the held-out subject in its identity (A-)pose: the trained GGD's
+    decoding of its identity texture, exported like an LHM avatar."""
+    from avatardyn_models.dynamize.identity import load_identity
+    from avatardyn_models.gaussians import write_ply
+    from avatardyn_models.ggd.model import GGDecoder
+    from avatardyn_models.ggd.render_ggd import resolve_checkpoint
+    from avatardyn_models.ggd.texel_gaussians import TexelGaussians
+
+    identity = load_identity(demo_run.out / "dynamize" / "identity")
+    ggd = GGDecoder.from_pretrained(resolve_checkpoint(demo_run.out / "runs" / "ggd")).eval()
+    R = ggd.config.resolution
+    texels = TexelGaussians.for_body(identity.body, R)
+    x = animate.decoder_inputs("dynamic", identity.texture[None, :3], identity.texture[None, 3:6], identity, R)
+    params = animate.decode_params(ggd, texels, x)
+    with torch.no_grad():
+        body = identity.body(identity.pose[None], identity.shape[None], identity.transl[None],
+                             identity.displacement[None])
+    gaussians = texels.build(params, body.vertices.float(), body.transforms.float())[0]
+    write_ply(gaussians, path)
+    return gaussians
+
+
+def test_dynamize_a_3dgs_avatar_skins_its_own_gaussians_and_keeps_its_head(demo_run, tmp_path):
+    import cv2
+
+    from avatardyn_models.dynamize import DynamizeConfig, dynamize
+    from avatardyn_models.gaussians import read_ply
+    from dynahuman_tools.dataset import Dataset
+
+    avatar = _zero_pose_avatar(demo_run, tmp_path / "avatar.ply")
+    runs, out = demo_run.out / "runs", tmp_path / "out"
+    reference = demo_run.out / "heldout_dataset"
+    result = dynamize(DynamizeConfig(
+        avatar=str(tmp_path / "avatar.ply"), motion=str(demo_run.out / "heldout_motion" / "gt" / "body.npz"),
+        ggd=str(runs / "ggd"), dtg=str(runs / "dtg"), out=str(out), cameras=str(reference),
+        frames=4, steps=2, avatar_cameras=6, avatar_resolution=256,
+        pipeline={"texture_resolution": 128, "detector": "mediapipe"}), progress=False)
+    assert result.methods == ["static_lbs", "ours"]
+    still = read_ply(out / "ply" / "static_lbs" / f"{result.frames[0]:06d}.ply")
+    ours = read_ply(out / "ply" / "ours" / f"{result.frames[0]:06d}.ply")
+    assert len(still) == len(avatar)  # the avatar's own Gaussians, skinned
+    # Head replacement: ours holds some of the very Gaussians of the skinned avatar (the head),
+    # the rest is decoded from the generated texture.
+    skinned = {tuple(m) for m in still.means.tolist()}
+    kept = sum(tuple(m) in skinned for m in ours.means.tolist())
+    assert 0.02 * len(ours) < kept < 0.5 * len(ours)
+    ds = Dataset.open(reference)
+    frame = result.frames[-1]
+    for cam in ds.camera_names:
+        render = cv2.imread(str(out / "renders" / "static_lbs" / cam / f"{frame:06d}.png"))
+        assert _iou(render.sum(2) > 30, ds.read_mask(cam, frame)) > 0.5, cam

@@ -20,6 +20,7 @@ fitting (`identity.fit_identity`) → pose the identity along the motion → DTG
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from contextlib import contextmanager
@@ -58,7 +59,8 @@ class DynamizeConfig:
     calibration or dataset to render from (`camera_names`, resized by `camera_scale`), None:
     an orbit of `orbit_size`² images; frames: use the first N motion frames; steps / window /
     overlap / seed / lora_scale: DTG sampling; head_replacement: keep the static avatar's head
-    Gaussians; pipeline: `PipelineOptions` fields for the identity fitting.
+    Gaussians; avatar_cameras / avatar_resolution / avatar_frames: the virtual dome an
+    avatar file is rendered from; pipeline: `PipelineOptions` fields for the identity fitting.
     """
 
     avatar: str
@@ -82,6 +84,9 @@ class DynamizeConfig:
     seed: int = 0
     lora_scale: float | None = None
     head_replacement: bool = True
+    avatar_cameras: int = 16
+    avatar_resolution: int = 384
+    avatar_frames: int = 2
     ply: bool = True
     backend: str = "auto"
     pipeline: dict = field(default_factory=dict)
@@ -123,7 +128,8 @@ def dynamize(config: DynamizeConfig, *, console=None, progress: bool = True) -> 
         inputs = _check_inputs(config)
     with _timed(seconds, "identity"):
         console.rule("[bold]dynamize: identity fitting")
-        identity = fit_identity(config.avatar, out, options=_pipeline_options(config), console=console)
+        identity = fit_identity(config.avatar, out, options=_pipeline_options(config), console=console,
+                                render_capture=_dome_renderer(config))
         _check_identity(identity, inputs, config)
     with _timed(seconds, "pose"):
         motion = _trim_motion(inputs.motion, config.frames, inputs.dtg[0])
@@ -154,6 +160,13 @@ def _timed(seconds: dict[str, float], name: str):
     start = time.perf_counter()
     yield
     seconds[name] = round(time.perf_counter() - start, 2)
+
+
+def _dome_renderer(config: DynamizeConfig):
+    from .avatar import render_avatar_capture
+
+    return functools.partial(render_avatar_capture, cameras=config.avatar_cameras,
+                             resolution=config.avatar_resolution, frames=config.avatar_frames)
 
 
 def _pipeline_options(config: DynamizeConfig):
