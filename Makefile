@@ -10,7 +10,7 @@ export OMP_NUM_THREADS ?= 2
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml viewer/package-lock.json viewer/src/main.js
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
@@ -19,6 +19,7 @@ $(STAMP): pyproject.toml
 	# model runs offline with the [markers] extra's small set instead.
 	$(BIN)/pip install --quiet --no-deps mediapipe==0.10.14
 	$(BIN)/python -m dynahuman_tools.body.warmup
+	cd viewer && npm ci --no-audit --no-fund && npm run build
 	touch $(STAMP)
 
 test: setup

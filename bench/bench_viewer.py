@@ -42,6 +42,7 @@ from avatardyn_models.viewer import stream  # noqa: E402
 from dynahuman_tools.io import write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+PLAY_SECONDS = 6
 
 
 def skirt_sequence(n: int, n_frames: int, fps: float = 30.0, seed: int = 0) -> stream.Frames:
@@ -118,11 +119,11 @@ def browser_timings(root: Path, repeats: int, size: tuple[int, int]) -> dict:
                 frame_ms.append(page.evaluate("window.viewer.timeFrames(10)"))
                 page.evaluate("window.viewer.setFrame(0)")
                 page.evaluate("window.viewer.play(1)")
-                page.wait_for_timeout(3000)
+                page.wait_for_timeout(1000 * PLAY_SECONDS)
                 played = page.evaluate("window.viewer.framesPlayed()")
                 decode_ms.append(page.evaluate("window.viewer.decodeMs()"))
                 page.evaluate("window.viewer.pause()")
-                fps.append(played / 3.0)
+                fps.append(played / PLAY_SECONDS)
             outside = list(page.outside_requests)
     finally:
         server.shutdown()
@@ -132,9 +133,13 @@ def browser_timings(root: Path, repeats: int, size: tuple[int, int]) -> dict:
             "playback_fps_at_30": _stats(fps), "outside_requests": outside}
 
 
-def _stats(values: list[float]) -> dict:
+def _stats(values: list[float | None]) -> dict | None:
+    """Median/min/max of the measured values (None: nothing happened in that repeat)."""
+    values = [v for v in values if v is not None]
+    if not values:
+        return None
     return {"median": float(statistics.median(values)), "min": float(min(values)),
-            "max": float(max(values))}
+            "max": float(max(values)), "n": len(values)}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -174,7 +179,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{'chromium (' + res['renderer'][:40] + ')':<52} {'median':>8} {'min':>8} {'max':>8}")
     for key, unit in (("load_s", "s"), ("page_load_s", "s"), ("draw_ms", "ms"), ("frame_ms", "ms"),
                       ("decode_ms", "ms"), ("playback_fps_at_30", "fps")):
-        s = res[key]
+        s = res[key] or {"median": float("nan"), "min": float("nan"), "max": float("nan")}
         print(f"  {key + ' (' + unit + ')':<50} {s['median']:8.2f} {s['min']:8.2f} {s['max']:8.2f}")
     write_json(RESULTS / "viewer.json", res)
     return res

@@ -41,6 +41,9 @@ COMMAND_MODULES = [
     "cli.train_dtg",
     "cli.sample_dtg",
     "cli.render_ggd",
+    "cli.dynamize",
+    "cli.eval",
+    "cli.view",
     "cli.demo",
 ]
 
