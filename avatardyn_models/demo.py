@@ -212,8 +212,23 @@ def _write_report(paths: _Paths, result, table, seconds: dict[str, float]) -> Pa
     from avatardyn_models.report.dynamize import dynamize_report
 
     report = dynamize_report(
-        paths.dynamize, eval_table=table, tracked=paths.dataset, avatar_preview=paths.still / "preview.png",
+        paths.dynamize, eval_table=table, viewer_html=_viewer_page(paths.dynamize), tracked=paths.dataset,
+        avatar_preview=paths.still / "preview.png",
         reference_textures=paths.reference_capture / "gt" / "textures", seconds=seconds,
         runs={"GGD": paths.runs / "ggd", "static-texture GGD": paths.runs / "ggd_static", "DTG": paths.runs / "dtg"},
         title="AvatarDynamizer demo")
     return write_report(paths.out / "report.html", report)
+
+
+def _viewer_page(folder: Path) -> str | None:
+    """The self-contained `dyna view` page of the dynamize output's "ours" (the static LBS
+    sequence is left to `dyna view`, to keep the report's size down: ~12 bytes per Gaussian
+    and frame), or None, with a note, when the viewer's JavaScript bundle was not built."""
+    from avatardyn_models.viewer.server import page_html, prepare_site
+    from dynahuman_tools.errors import DynaError
+
+    try:
+        return page_html(prepare_site(folder, methods=["ours"]), embed=True)
+    except DynaError as e:
+        Console(stderr=True).print(f"[yellow]report without the 4D viewer:[/] {e}")
+        return None

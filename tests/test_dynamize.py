@@ -92,10 +92,15 @@ def test_demo_report_loads_in_chromium_with_every_image_and_video(demo_run):
         broken = page.evaluate("[...document.images].filter(i => !i.complete || i.naturalWidth === 0).length")
         videos = page.evaluate("document.querySelectorAll('video').length")
         text = page.inner_text("body")
+        page.locator("iframe").scroll_into_view_if_needed()
+        viewer = next(f for f in page.frames if f != page.main_frame)
+        viewer.wait_for_function("window.viewerReady === true", timeout=60_000)
+        renderer = viewer.evaluate("window.viewer.rendererInfo()")
         shot = page.screenshot(full_page=True)
         assert page.console_errors == [] and page.outside_requests == []
     assert broken == 0 and videos >= 5
     assert "static-texture decoder" in text and "Metrics" in text
+    assert "SwiftShader" in str(renderer)  # the embedded 4D viewer runs real WebGL
     import cv2
 
     image = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR)

@@ -86,17 +86,25 @@ def cached_stream(ply_dir: Path, cache: Path, fps: float) -> Path:
     return cache
 
 
-def prepare_site(root: str | Path, cache_dir: str | Path | None = None) -> Site:
-    """Convert every sequence of `root` to a stream (cached in ROOT/viewer/) and build the
-    page config: sequences, fps, texture video, camera presets."""
+def prepare_site(root: str | Path, cache_dir: str | Path | None = None,
+                 methods: list[str] | None = None) -> Site:
+    """Convert every sequence of `root` (or only `methods`) to a stream (cached in
+    ROOT/viewer/) and build the page config: sequences, fps, texture video, camera presets."""
     root = Path(root)
     if not root.is_dir():
         raise DynaError("not a folder", path=root, fix="pass a dynamize output folder")
     require_bundle()
     cache_dir = Path(cache_dir) if cache_dir is not None else root / "viewer"
     fps = _fps(root)
+    sequences = find_sequences(root)
+    if methods is not None:
+        unknown = sorted(set(methods) - set(sequences))
+        if unknown:
+            raise DynaError(f"no per-frame Gaussians of {unknown} (found {sorted(sequences)})",
+                            path=root / "ply", fix="choose from the methods found")
+        sequences = {name: sequences[name] for name in methods}
     paths = {name: cached_stream(ply_dir, cache_dir / f"{name}.dstream", fps)
-             for name, ply_dir in find_sequences(root).items()}
+             for name, ply_dir in sequences.items()}
     video = root / "textures" / "preview.mp4"
     video = video if video.is_file() else None
     first = next(iter(paths.values()))
