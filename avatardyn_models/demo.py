@@ -41,17 +41,17 @@ class DemoSizes:
     """Sizes of one demo preset (captures, training budgets, renders)."""
 
     capture: str = "demo"
-    still_frames: int = 6
+    still_frames: int = 4
     reference_frames: int = 49
     reference_cameras: int = 8
     texture_resolution: int = 256
     ggd_resolution: int = 128
-    ggd_steps: int = 500
-    static_steps: int = 500
+    ggd_steps: int = 300
+    static_steps: int = 300
     ggd_image_scale: float = 0.5
     dtg_resolution: int = 32
     dtg_window: int = 16
-    dtg_minutes: float = 2.5
+    dtg_minutes: float = 2.0
     dtg_steps: int = 100000
     sample_steps: int = 20
     eval_frame_step: int = 6
@@ -202,7 +202,9 @@ def _evaluate(paths: _Paths, sizes: DemoSizes, result):
     from avatardyn_models.metrics.evaluate import evaluate
 
     methods = {m: result.out / "renders" / m for m in result.methods}
-    extra = {m: {"dynamics": v["color_dynamics"]} for m, v in result.dynamics.items()}
+    extra = {m: {"texture dynamics": v["texture_dynamics"], **({"decoded dynamics": v["color_dynamics"]}
+                                                            if "color_dynamics" in v else {})}
+             for m, v in result.dynamics.items() if m in result.methods}
     return evaluate(paths.reference, methods, paths.eval, frame_step=sizes.eval_frame_step, views=4,
                     extra=extra)
 

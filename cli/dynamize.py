@@ -66,12 +66,18 @@ def dynamize(
         pipeline={"detector": detector, "texture_resolution": texture_resolution, "workers": workers})
     console = Console()
     result = run_dynamize(config, console=Console(stderr=True))
-    table = Table("method", "texel colour dynamics", "offset dynamics (mm)", title="dynamics (texel space)")
+    table = Table("method", "texture dynamics", "decoded colour dynamics", "decoded offset dynamics (mm)",
+                  title="dynamics (texel space)")
     for method, values in result.dynamics.items():
-        table.add_row(method, f"{values['color_dynamics']:.4f}", f"{values['offset_dynamics_mm']:.3f}")
+        table.add_row(method, *(_cell(values.get(k)) for k in ("texture_dynamics", "color_dynamics",
+                                                               "offset_dynamics_mm")))
     console.print(table)
     console.print("dynamize: " + ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items()))
     console.print(f"  video: {result.video}\n  side by side: {result.side_by_side}\n  renders: {out / 'renders'}")
+
+
+def _cell(value: float | None) -> str:
+    return "–" if value is None else f"{value:.4f}"
 
 
 def register(app: typer.Typer) -> None:

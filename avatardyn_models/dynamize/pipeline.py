@@ -150,6 +150,8 @@ def dynamize(config: DynamizeConfig, *, console=None, progress: bool = True) -> 
     with _timed(seconds, "videos"):
         video, side = _write_summary_videos(out, first, motion.fps)
     dynamics = _dynamics(params, identity, methods["texels"])
+    for method, value in _texture_dynamics(colors, identity, config, posed.frames, names).items():
+        dynamics.setdefault(method, {})["texture_dynamics"] = value
     result = DynamizeResult(out, posed.frames, list(cams), names, seconds, dynamics, video, side)
     _write_manifest(out, config, result, inputs, identity, cams)
     return result
@@ -414,8 +416,9 @@ def _even(stack: np.ndarray) -> np.ndarray:
 
 
 def _dynamics(params: dict, identity: Identity, texels) -> dict[str, dict[str, float]]:
-    """Texel-space dynamics per method: the temporal std of the decoded Gaussian colours
-    (`dynamics_energy` against the static avatar's colours) and of the offsets (mm)."""
+    """Texel-space dynamics of the decoded Gaussians per method: the temporal std of their
+    colours (`dynamics_energy` against the static avatar's colours; it includes the shading a
+    decoder learns from the normal maps) and of their offsets (mm)."""
     still = animate.texel_color_video(texels, params["static_lbs"])[0]
     valid = torch.zeros(texels.resolution ** 2, dtype=torch.long)
     valid[texels.pixels] = 1
@@ -427,6 +430,24 @@ def _dynamics(params: dict, identity: Identity, texels) -> dict[str, dict[str, f
             offsets = params[method].offset.std(0, unbiased=False).norm(dim=-1).mean()
             out[method] = {"color_dynamics": round(dynamics_energy(video, still, regions), 5),
                            "offset_dynamics_mm": round(float(offsets) * 1000, 3)}
+    return out
+
+
+def _texture_dynamics(colors, identity: Identity, config: DynamizeConfig, frames: list[int],
+                      methods: list[str]) -> dict[str, float]:
+    """`dynamics_energy` of each method's *input* texture video against its identity texture:
+    the DTG's video for ours, the reference textures for the reference, none (0) for the
+    static methods, whose input never changes."""
+    valid = identity.valid.long()
+    out = {m: 0.0 for m in methods if m in ("static_lbs", "static_texture")}
+    out["ours"] = round(dynamics_energy(colors, identity.texture[:3], valid), 5)
+    if "reference" in methods and config.reference_textures:
+        from dynahuman_tools.texture.video import TextureVideo
+
+        with TextureVideo(config.reference_textures, identity.body, layers=("color",)) as video:
+            keep = [f for f in frames if f in video.frames]
+            ref = torch.stack([video.frame(f) for f in keep])
+            out["reference"] = round(dynamics_energy(ref, video.identity(), video.valid().long()), 5)
     return out
 
 

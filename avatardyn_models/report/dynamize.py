@@ -111,12 +111,14 @@ def _number(value):
 
 
 def _dynamics_section(manifest: dict) -> Section:
-    rows = [[METHOD_LABELS.get(m, m), v["color_dynamics"], v["offset_dynamics_mm"]]
-            for m, v in manifest["dynamics"].items()]
-    return Section("Dynamics", "Temporal standard deviation of the decoded Gaussians' colours (vs the static "
-                   "avatar) and offsets, in texel space: how much the clothing changes with the pose.",
-                   [Table(["method", "colour dynamics", "offset dynamics (mm)"], rows,
-                          best={"colour dynamics": "max"})])
+    rows = [[METHOD_LABELS.get(m, m), v.get("texture_dynamics"), v.get("color_dynamics"),
+             v.get("offset_dynamics_mm")] for m, v in manifest["dynamics"].items()]
+    text = ("Texel space. Texture dynamics: temporal std of the decoder's input texture video against its "
+            "identity texture (the static methods' input never changes). Decoded colour / offset dynamics: "
+            "temporal std of the decoded Gaussians' colours (against the static avatar; this includes the "
+            "shading a decoder learns from the normal maps) and offsets.")
+    return Section("Dynamics", text, [Table(["method", "texture dynamics", "decoded colour dynamics",
+                                             "decoded offset dynamics (mm)"], rows)])
 
 
 def _training_section(runs: dict[str, Path]) -> Section:
