@@ -9,7 +9,9 @@ Quality: `dyna synth` captures of one subject (4 cameras at 128², GT textures 1
 demo's 16 cameras only slow the synthesis, GT textures do not depend on them) on two
 training motions and one held-out motion. The tiny DTG (flow) and the regression
 baseline (same net, no noise) train for the given minutes each on the GT texture videos;
-both then generate the held-out motion from its bare-body normal maps and root rotations.
+both then generate the held-out motion from its bare-body normal maps and root rotations
+(tiny at 32², patch 2, window 16, batch 2, AdamW 2e-3 after a 10-step warm-up: on 2
+shared cores a run gets only ~50–150 steps, so a 50-step warm-up used to span it all).
 Metrics (`avatardyn_models.metrics.dynamics`) compare against the GT at the working
 resolution, over garment regions: the GT garment texels (mean cloth displacement of
 `gt/cloth.npz` above half the 3 mm loose fit) split by body part (argmax of the texels'

@@ -70,9 +70,30 @@ def test_tiny_backbone_shapes_and_zero_init():
     b = build_backbone("tiny", TINY)
     color, ident, nrm = torch.rand(2, 5, 3, 64, 64), torch.rand(2, 3, 64, 64), torch.rand(2, 5, 3, 64, 64)
     z, cond = b.encode(color, ident), b.condition(ident, ident, nrm)
-    assert z.shape == (2, 5, 3, 16, 16) and cond.shape == (2, 5, 9, 16, 16)
-    v = b.velocity(z, torch.rand(2), cond)
-    assert v.shape == z.shape and v.abs().max() == 0  # zero-initialised output layer
+    assert z.shape == (2, 5, 3, 16, 16) and cond.shape == (2, 5, 12, 16, 16)
+    # Without root rotations the world-frame normals are the root-frame ones.
+    assert torch.equal(cond[:, :, 9:], cond[:, :, 6:9])
+    assert build_backbone("tiny", {**TINY, "world_normals": False}).condition(ident, ident, nrm).shape[2] == 9
+    sigma = torch.rand(2) * 0.9 + 0.05
+    v = b.velocity(z, sigma, cond)
+    # Zero-initialised output: x̂0 = 0, so the velocity points from x_t straight to it …
+    assert v.shape == z.shape and torch.allclose(v, z / sigma[:, None, None, None, None])
+    velocity_net = build_backbone("tiny", {**TINY, "prediction": "velocity"})
+    assert velocity_net.velocity(z, sigma, velocity_net.condition(ident, ident, nrm)).abs().max() == 0
+    # … and an untrained net samples the identity texture itself, never the noise.
+    from avatardyn_models.dtg.sample import generate
+
+    video = generate(b, ident[:1], ident[:1], nrm[:1], steps=4, seed=3)
+    assert torch.allclose(video, ident[:1, None].expand_as(video), atol=1e-5)
+    # The σ²-weighted velocity loss of a sample-predicting net is its x̂0 error.
+    x0, eps = torch.randn_like(z), torch.randn_like(z)
+    xt = noisy_sample(x0, eps, sigma)
+    x0_hat = torch.randn_like(z)
+    v_hat = (xt - x0_hat) / sigma[:, None, None, None, None]
+    assert torch.allclose(flow_loss(v_hat, x0, eps, sample_weight=b.sigma_weight(sigma)),
+                          (x0_hat - x0).square().mean(), rtol=1e-4)
+    with pytest.raises(ValueError, match="'noise'"):
+        build_backbone("tiny", {**TINY, "prediction": "noise"})
     torch.nn.init.normal_(b.unet.conv_out.weight, std=0.1)
     loss = b.velocity(z, torch.rand(2), cond).square().mean()
     loss.backward()
@@ -82,6 +103,40 @@ def test_tiny_backbone_shapes_and_zero_init():
     small = build_backbone("tiny", {**TINY, "resolution": 16})
     c16, i16 = torch.rand(1, 2, 3, 16, 16), torch.rand(1, 3, 16, 16)
     assert torch.allclose(small.decode(small.encode(c16, i16), i16), c16, atol=1e-6)
+
+
+def test_world_normals_enter_the_tiny_condition():
+    from avatardyn_models.dtg.conditioning import light_frame_normals
+
+    b = build_backbone("tiny", TINY)
+    ident, nrm = torch.rand(1, 3, 16, 16), torch.nn.functional.normalize(torch.randn(1, 4, 3, 16, 16), dim=2)
+    yaw = torch.tensor([0.0, 0.5, 1.0, 1.5])
+    c, s = yaw.cos(), yaw.sin()
+    rot = torch.stack([torch.stack([c, -s, 0 * c], -1), torch.stack([s, c, 0 * c], -1),
+                       torch.tensor([[0.0, 0.0, 1.0]]).expand(4, 3)], 1)[None]  # [1,4,3,3] about +Z
+    cond = b.condition(ident, ident, nrm, rot)
+    world = cond[0, :, 9:]
+    assert torch.allclose(world[0], nrm[0, 0])  # yaw 0: world = root frame
+    expected_x = c[:, None, None] * nrm[0, :, 0] - s[:, None, None] * nrm[0, :, 1]
+    assert torch.allclose(world[:, 0], expected_x, atol=1e-6) and torch.allclose(world[:, 2], nrm[0, :, 2])
+    assert torch.allclose(light_frame_normals(nrm, rot), world[None], atol=1e-6)
+    # A body that only turns: the root-frame channels stay the same, the world-frame ones
+    # change, so the model can tell which side faces the capture's fixed lights.
+    turning = b.condition(ident, ident, nrm[:, :1].expand(-1, 4, -1, -1, -1), rot)[0]
+    assert torch.equal(turning[0, 6:9], turning[3, 6:9])
+    assert float((turning[0, 9:] - turning[3, 9:]).abs().max()) > 0.5
+
+
+def test_garment_regions_drop_small_parts():
+    from avatardyn_models.metrics.dynamics import garment_regions
+
+    parts = torch.tensor([[1, 1, 2, 2], [1, 1, 2, 2], [3, 3, 0, 4], [3, 3, 0, 4]])
+    garment = torch.ones(4, 4, dtype=torch.bool)
+    garment[0, 0] = False
+    labels = garment_regions(parts, garment, min_texels=3)
+    # part 1 keeps 3 garment texels, 2 and 3 keep 4, part 4 has 2 (< 3): dropped
+    assert labels.tolist() == [[0, 1, 2, 2], [1, 1, 2, 2], [3, 3, 0, 0], [3, 3, 0, 0]]
+    assert int(garment_regions(parts, garment, min_texels=5).max()) == 0
 
 
 def _window_dependent(part_offsets: dict):
@@ -94,7 +149,7 @@ def _window_dependent(part_offsets: dict):
 def test_window_blending_single_window_equals_direct_path():
     b = build_backbone("tiny", TINY)
     torch.nn.init.normal_(b.unet.conv_out.weight, std=0.1)
-    cond = torch.rand(1, 7, 9, 16, 16)
+    cond = torch.rand(1, 7, 12, 16, 16)
     one = sample_latents(b, cond, latent_shape=(1, 7, 3, 16, 16), steps=3, window=49, overlap=5,
                          generator=torch.Generator().manual_seed(0))
     noise = frame_noise((1, 7, 3, 16, 16), generator=torch.Generator().manual_seed(0))
@@ -197,6 +252,22 @@ def test_data_sources_and_training_resume(synth_test_capture, anny_body, tmp_pat
         clothed = resize_texture(video.window(0, 6), 16)
     cos = torch.nn.functional.cosine_similarity(seq.normals, clothed, dim=1)[:, seq.valid]
     assert float(cos.mean()) > 0.95
+    # The root rotations bring the root-frame maps back to the world frame the lights live in.
+    from avatardyn_models.dtg.conditioning import light_frame_normals, load_motion
+    from dynahuman_tools.body.texel_map import TexelMap
+    from dynahuman_tools.body.uv_maps import posed_normal_map
+
+    motion = load_motion(synth_test_capture / "gt" / "body.npz")
+    out = anny_body(torch.as_tensor(motion.pose).to(anny_body.dtype),
+                    torch.as_tensor(motion.shape).to(anny_body.dtype)[None],
+                    torch.as_tensor(motion.transl).to(anny_body.dtype))
+    tmap = TexelMap.for_body(anny_body, 32)
+    world = posed_normal_map(out.vertices.float(), anny_body.faces, tmap, torch.eye(4).expand(len(motion.pose), 4, 4))
+    local = posed_normal_map(out.vertices.float(), anny_body.faces, tmap, out.transforms[:, 0].float())
+    assert seq.root_rotation.shape == (6, 3, 3)
+    back = light_frame_normals(local[:6], seq.root_rotation)
+    valid = torch.as_tensor(tmap.valid)
+    assert float((back - world[:6]).abs()[:, :, valid].max()) < 1e-4
     with pytest.raises(DynaError, match="window of 7"):
         WindowSampler([seq], 7)
 
@@ -208,11 +279,32 @@ def test_data_sources_and_training_resume(synth_test_capture, anny_body, tmp_pat
     train_dtg([synth_test_capture], tmp_path / "resumed", DTGConfig(steps=8, **cfg), body=anny_body, until=4)
     resumed = train_dtg([synth_test_capture], tmp_path / "resumed", DTGConfig(steps=8, **cfg), body=anny_body)
     assert resumed.step == 8 and len(resumed.losses) == 4
-    # CPU convolution backward is not bit-reproducible across runs (threaded reductions), so
-    # compare with a tolerance: a restart from scratch would sit near the first losses.
-    assert np.allclose(resumed.losses, losses[4:], rtol=0.03)
-    assert resumed.losses[0] < losses[0] - 0.05
+    # CPU convolution backward is not bit-reproducible across runs (threaded reductions;
+    # two runs from scratch drift apart by up to ~13% of the x̂0 loss in 8 steps), so compare
+    # with a tolerance: a restart from scratch would sit near the first losses (~1.6× higher).
+    assert np.allclose(resumed.losses, losses[4:], rtol=0.15)
+    assert resumed.losses[0] < 0.8 * losses[0]
     lines = [json.loads(x) for x in (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()]
     assert [x["step"] for x in lines] == list(range(1, 9))
     model, config = load_run(tmp_path / "resumed")
     assert config.steps == 8 and model.config()["resolution"] == 16
+
+
+def test_load_run_of_a_run_from_before_world_normals_and_sample_prediction(tmp_path):
+    from dataclasses import asdict
+
+    from safetensors.torch import save_file
+
+    from avatardyn_models.dtg.train import DTGConfig, load_run
+
+    old = build_backbone("tiny", {**TINY, "world_normals": False, "prediction": "velocity"})
+    torch.nn.init.normal_(old.unet.conv_out.weight, std=0.1)
+    config = dict(TINY)  # what runs wrote before the option existed
+    (tmp_path / "config.json").write_text(json.dumps(asdict(DTGConfig(backbone_config=config))))
+    save_file({k: v.contiguous() for k, v in old.state_dict().items()}, str(tmp_path / "ema.safetensors"))
+    model, _ = load_run(tmp_path)
+    assert not model.world_normals and model.prediction == "velocity"
+    ident, nrm, z = torch.rand(1, 3, 16, 16), torch.rand(1, 2, 3, 16, 16), torch.randn(1, 2, 3, 16, 16)
+    cond = model.condition(ident, ident, nrm)
+    assert torch.allclose(model.velocity(z, torch.full((1,), 0.5), cond),
+                          old.velocity(z, torch.full((1,), 0.5), old.condition(ident, ident, nrm)))

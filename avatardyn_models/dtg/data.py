@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from avatardyn_models.dtg.backbones.tiny import resize_texture
-from avatardyn_models.dtg.conditioning import load_motion, motion_normal_maps
+from avatardyn_models.dtg.conditioning import load_motion, motion_normal_maps, motion_root_rotations
 from dynahuman_tools.errors import DatasetError
 from dynahuman_tools.texture.video import TextureVideo
 
@@ -38,11 +38,13 @@ _SOURCE_FIX = ("pass a dataset with `textures/` and `track/body.npz` (run `dyna 
 class TextureSequence:
     """One texture video in memory at resolution r.
 
-    color [F,3,r,r] sRGB, normals [F,3,r,r] bare-body normal maps, identity [3,r,r],
-    identity_normal [3,r,r], valid [r,r] bool, frames [F], name (its folder)."""
+    color [F,3,r,r] sRGB, normals [F,3,r,r] bare-body normal maps (root frame),
+    root_rotation [F,3,3] (root frame → world), identity [3,r,r], identity_normal [3,r,r],
+    valid [r,r] bool, frames [F], name (its folder)."""
 
     color: torch.Tensor
     normals: torch.Tensor
+    root_rotation: torch.Tensor
     identity: torch.Tensor
     identity_normal: torch.Tensor
     valid: torch.Tensor
@@ -89,7 +91,8 @@ def load_sequence(path: str | Path, body, resolution: int) -> TextureSequence:
     motion.pose, motion.transl = motion.pose[pick], motion.transl[pick]
     normals = resize_texture(motion_normal_maps(body, motion, R), resolution)
     valid_r = resize_texture(valid.float()[None, None], resolution)[0, 0] > 0.5
-    return TextureSequence(color, normals, identity[:3], identity[3:6], valid_r, frames, str(textures))
+    return TextureSequence(color, normals, motion_root_rotations(body, motion), identity[:3], identity[3:6],
+                           valid_r, frames, str(textures))
 
 
 def color_jitter(color: torch.Tensor, identity: torch.Tensor, generator: torch.Generator,
@@ -105,13 +108,14 @@ def color_jitter(color: torch.Tensor, identity: torch.Tensor, generator: torch.G
 @dataclass
 class Batch:
     """color [B,T,3,r,r], normals [B,T,3,r,r], identity [B,3,r,r], identity_normal
-    [B,3,r,r], valid [B,r,r] bool."""
+    [B,3,r,r], valid [B,r,r] bool, root_rotation [B,T,3,3]."""
 
     color: torch.Tensor
     normals: torch.Tensor
     identity: torch.Tensor
     identity_normal: torch.Tensor
     valid: torch.Tensor
+    root_rotation: torch.Tensor
 
 
 class WindowSampler:
@@ -135,11 +139,11 @@ class WindowSampler:
             seq = self.sequences[k]
             s = int(torch.randint(0, len(seq) - self.window + 1, (1,), generator=self.generator))
             parts.append((seq.color[s:s + self.window], seq.normals[s:s + self.window], seq.identity,
-                          seq.identity_normal, seq.valid))
-        color, normals, identity, identity_normal, valid = (torch.stack(x) for x in zip(*parts))
+                          seq.identity_normal, seq.valid, seq.root_rotation[s:s + self.window]))
+        color, normals, identity, identity_normal, valid, rotation = (torch.stack(x) for x in zip(*parts))
         if self.jitter > 0:
             color, identity = color_jitter(color, identity, self.generator, self.jitter)
-        return Batch(color, normals, identity, identity_normal, valid)
+        return Batch(color, normals, identity, identity_normal, valid, rotation)
 
     def state(self) -> torch.Tensor:
         return self.generator.get_state()

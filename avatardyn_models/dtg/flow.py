@@ -83,11 +83,15 @@ def velocity_target(x0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
 
 
 def flow_loss(
-    velocity: torch.Tensor, x0: torch.Tensor, noise: torch.Tensor, weight: torch.Tensor | None = None
+    velocity: torch.Tensor, x0: torch.Tensor, noise: torch.Tensor, weight: torch.Tensor | None = None,
+    sample_weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Mean squared velocity error; `weight` (broadcastable to x0, e.g. the valid texels)
-    makes it a weighted mean."""
+    makes it a weighted mean; `sample_weight` [B] scales each sample's error (a loss
+    weighting over σ, not renormalised)."""
     err = (velocity.float() - velocity_target(x0, noise).float()) ** 2
+    if sample_weight is not None:
+        err = err * sample_weight.float().reshape(-1, *([1] * (err.dim() - 1)))
     if weight is None:
         return err.mean()
     w = weight.to(err.dtype).expand_as(err)

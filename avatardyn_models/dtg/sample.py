@@ -98,11 +98,12 @@ def sample_latents(backbone: Backbone, cond: torch.Tensor, *, latent_shape: tupl
 def generate(backbone: Backbone, identity: torch.Tensor, identity_normal: torch.Tensor,
              normals: torch.Tensor, *, steps: int = 30, shift: float = 1.0, window: int = 49,
              overlap: int = 5, shared_noise: float = 0.0, regression: bool = False,
-             seed: int = 0) -> torch.Tensor:
-    """A texture video [B,T,3,R,R] for identity [B,3,R,R] (+ its normal map) and posed
-    normal maps [B,T,3,R,R]; T must suit the backbone (Wan: 4k+1)."""
+             seed: int = 0, root_rotation: torch.Tensor | None = None) -> torch.Tensor:
+    """A texture video [B,T,3,R,R] for identity [B,3,R,R] (+ its normal map), posed
+    root-normalized normal maps [B,T,3,R,R] and the root rotations [B,T,3,3] (None: the
+    identity's facing; see `Backbone.condition`); T must suit the backbone (Wan: 4k+1)."""
     backbone.check_frames(normals.shape[1])
-    cond = backbone.condition(identity, identity_normal, normals)
+    cond = backbone.condition(identity, identity_normal, normals, root_rotation)
     probe = backbone.encode(identity[:, None].expand(-1, normals.shape[1], -1, -1, -1), identity)
     generator = torch.Generator().manual_seed(seed)
     window = min(window, _fit(backbone, normals.shape[1]))
@@ -126,7 +127,11 @@ def sample_from_motion(run, identity_path, motion, out, *, steps: int = 30, shif
     motion: a motion .npz or `dyna synth` motion names (`frames` long); lora_scale: Wan only."""
     from pathlib import Path
 
-    from avatardyn_models.dtg.conditioning import load_motion, motion_normal_maps
+    from avatardyn_models.dtg.conditioning import (
+        load_motion,
+        motion_normal_maps,
+        motion_root_rotations,
+    )
     from avatardyn_models.dtg.train import load_run
     from avatardyn_models.dtg.video import to_uint8, write_mp4
     from dynahuman_tools.body import load_body_model
@@ -146,8 +151,8 @@ def sample_from_motion(run, identity_path, motion, out, *, steps: int = 30, shif
     motion = load_motion(motion, body, frames=frames)
     normals = motion_normal_maps(body, motion, R)
     T = len(normals) - (len(normals) - backbone.frame_offset) % backbone.frame_step
-    normals = normals[:T]
-    video = generate(backbone, identity, identity_normal, normals[None], steps=steps,
+    normals, rotation = normals[:T], motion_root_rotations(body, motion)[:T]
+    video = generate(backbone, identity, identity_normal, normals[None], root_rotation=rotation[None], steps=steps,
                      shift=config.sample_shift if shift is None else shift, window=window, overlap=overlap,
                      shared_noise=config.shared_noise, regression=config.objective == "regression", seed=seed)[0]
     tmap = TexelMap.for_body(body, R)

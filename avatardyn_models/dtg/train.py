@@ -140,7 +140,7 @@ def step_loss(backbone: Backbone, batch: Batch, config: DTGConfig, generator: to
     are drawn for the global batch and sliced alike. velocity: the (DDP-wrapped) forward."""
     with torch.no_grad():
         z0 = backbone.encode(batch.color, batch.identity)
-        cond = backbone.condition(batch.identity, batch.identity_normal, batch.normals)
+        cond = backbone.condition(batch.identity, batch.identity_normal, batch.normals, batch.root_rotation)
         weight = backbone.loss_weight(batch.valid[0]).to(z0)
     B = z0.shape[0]
     if config.objective == "regression":
@@ -153,7 +153,7 @@ def step_loss(backbone: Backbone, batch: Batch, config: DTGConfig, generator: to
                                     std=config.sigma_std, shift=config.sigma_shift, generator=generator), info)
     sigma = sigma.to(z0.device)
     v = (velocity or backbone.velocity)(noisy_sample(z0, noise, sigma), sigma, cond)
-    return flow_loss(v, z0, noise, weight)
+    return flow_loss(v, z0, noise, weight, backbone.sigma_weight(sigma))
 
 
 def _lr(config: DTGConfig, step: int) -> float:
@@ -170,6 +170,9 @@ def load_run(run: str | Path, *, ema: bool = True, **backbone_overrides) -> tupl
                         fix="pass the folder `dyna train dtg --out RUN` wrote")
     data = json.loads(path.read_text(encoding="utf-8"))
     config = DTGConfig(**{k: v for k, v in data.items() if k in DTGConfig.__dataclass_fields__})
+    if config.backbone == "tiny":  # runs from before world-frame normals were conditioned on
+        config.backbone_config.setdefault("world_normals", False)
+        config.backbone_config.setdefault("prediction", "velocity")
     config.backbone_config.update(backbone_overrides)
     backbone = build_backbone(config.backbone, config.backbone_config)
     weights = run / "ema.safetensors"
@@ -213,7 +216,7 @@ def _preview(run: Path, backbone: Backbone, ema: EMA, seq: TextureSequence, conf
     T = config.window
     with torch.no_grad():
         video = generate(backbone, seq.identity[None], seq.identity_normal[None], seq.normals[None, :T],
-                         steps=config.sample_steps, shift=config.sample_shift, window=config.window,
+                         root_rotation=seq.root_rotation[None, :T], steps=config.sample_steps, shift=config.sample_shift, window=config.window,
                          shared_noise=config.shared_noise, regression=config.objective == "regression")
     backbone.load_trainable_state_dict(live)
     mask = seq.valid.to(video.dtype)

@@ -87,14 +87,17 @@ def usable_frames(backbone, frames: int) -> int:
 def generate_textures(backbone, config, identity: Identity, posed: PosedMotion, *, steps: int | None = None,
                       window: int = 49, overlap: int = 5, seed: int = 0) -> Tensor:
     """[F,3,Rt,Rt] sRGB texture video of the motion from the DTG (sliding windows), zero
-    outside the valid texels. F must suit the backbone (see `usable_frames`)."""
+    outside the valid texels. F must suit the backbone (see `usable_frames`). The root's world
+    rotation goes with the normals: the captures' lights are fixed in the world, so the DTG
+    shades each body part by how it is turned in the world."""
     from avatardyn_models.dtg.sample import generate
 
     tex = identity.texture[None]
     video = generate(backbone, tex[:, :3], tex[:, 3:6], posed.bare_normals[None],
                      steps=steps or config.sample_steps, shift=config.sample_shift, window=window,
                      overlap=overlap, shared_noise=config.shared_noise,
-                     regression=config.objective == "regression", seed=seed)[0]
+                     regression=config.objective == "regression", seed=seed,
+                     root_rotation=posed.transforms[None, :, 0, :3, :3])[0]
     return video.clamp(0, 1) * identity.valid
 
 

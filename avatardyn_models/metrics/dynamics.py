@@ -12,6 +12,11 @@ residual is D_t = X_t − I.
   each region deviates from the identity in each frame; `region_correlation` is the mean
   Pearson correlation over time of E_k between a video and its reference (regions whose
   reference series is constant are skipped), i.e. whether dynamics follow the pose.
+  `garment_regions` builds the label map: garment texels split by body part, regions
+  under `min_texels` dropped — at a 32² working resolution a body-part map has parts of
+  1–8 texels (pelvis, neck), whose per-frame mean is one or two texels' aliasing, not a
+  region's energy. Sanity reference: the GT against itself delayed by one frame scores
+  0.98 on the `dyna synth` held-out jog (bench_dtg's `gt_delayed_1` row).
 - KID over texture-patch statistics: the unbiased squared MMD with the cubic polynomial
   kernel k(x,y) = (xᵀy/d + 1)³ (as in KID) between sets of raw spatio-temporal residual
   patches (2 frames × p×p texels × 3 channels, fully inside the labelled area), so
@@ -37,6 +42,18 @@ def flicker(video: torch.Tensor, regions: torch.Tensor) -> float:
     """Mean absolute frame-to-frame change over labelled texels."""
     mask = regions > 0
     return float((video[1:].float() - video[:-1].float()).abs()[:, :, mask].mean())
+
+
+def garment_regions(parts: torch.Tensor, garment: torch.Tensor, min_texels: int = 16) -> torch.Tensor:
+    """[R,R] long labels 1…K: the garment texels (garment [R,R] bool) of each body part
+    (parts [R,R] long, 0 = none) with at least `min_texels` texels, numbered in part order;
+    0 elsewhere."""
+    labels = torch.zeros_like(parts)
+    inside = torch.where(garment, parts, 0)
+    for part in inside.unique().tolist():
+        if part > 0 and int((inside == part).sum()) >= min_texels:
+            labels[inside == part] = int(labels.max()) + 1
+    return labels
 
 
 def region_energy(video: torch.Tensor, identity: torch.Tensor, regions: torch.Tensor) -> torch.Tensor:

@@ -7,7 +7,7 @@ frame-for-frame with them. The flow (`avatardyn_models.dtg.flow`) runs in that s
 
     backbone = build_backbone("tiny", {"resolution": 64})
     z0 = backbone.encode(color, identity)             # [B,T,3,R,R], [B,3,R,R] → latents
-    cond = backbone.condition(identity, id_normal, normals)
+    cond = backbone.condition(identity, id_normal, normals, root_rotation)
     v = backbone.velocity(z_t, sigma, cond)           # same shape as z0
     color = backbone.decode(z0, identity)             # → [B,T,3,R,R]
 """
@@ -46,10 +46,12 @@ class Backbone(nn.Module, metaclass=abc.ABCMeta):
 
     @abc.abstractmethod
     def condition(
-        self, identity: torch.Tensor, identity_normal: torch.Tensor, normals: torch.Tensor
+        self, identity: torch.Tensor, identity_normal: torch.Tensor, normals: torch.Tensor,
+        root_rotation: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """identity colour [B,3,R,R] + its normal map [B,3,R,R] + posed normal maps
-        [B,T,3,R,R] → condition latents [B,T',Cc,h,w]."""
+        """identity colour [B,3,R,R] + its normal map [B,3,R,R] + posed root-normalized
+        normal maps [B,T,3,R,R] (+ the root rotations [B,T,3,3], None: identity, i.e. the
+        body keeps the identity's facing) → condition latents [B,T',Cc,h,w]."""
 
     @abc.abstractmethod
     def velocity(self, latents: torch.Tensor, sigma: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
@@ -58,6 +60,11 @@ class Backbone(nn.Module, metaclass=abc.ABCMeta):
     @abc.abstractmethod
     def loss_weight(self, valid: torch.Tensor) -> torch.Tensor:
         """[R,R] bool valid texels → [h,w] float weight of the latent positions in the loss."""
+
+    def sigma_weight(self, sigma: torch.Tensor) -> torch.Tensor:
+        """[B] per-sample weight of the velocity loss at noise levels σ [B] (1: plain
+        rectified flow)."""
+        return torch.ones_like(sigma)
 
     @abc.abstractmethod
     def trainable_state_dict(self) -> dict[str, torch.Tensor]:

@@ -4,7 +4,19 @@ Latents are the colour residual (texture − identity) area-downsampled to `reso
 (32–64²) and divided by `latent_scale` (about the data's residual std, so the flow sees
 unit-scale signal); `decode` upsamples the residual bilinearly to the identity's
 resolution and adds it back. The condition per frame is the downsampled identity colour,
-identity normal map and posed normal map (9 channels).
+identity normal map and posed root-normalized normal map (9 channels), and with
+`world_normals` the posed normal map rotated back to the world frame (12 channels): the
+capture's lights are fixed in the world, so the residual's shading follows the world
+normal while the folds follow the root-frame pose (see `dtg.conditioning`).
+
+With `prediction="sample"` (the default) the UNet predicts the clean latents x̂0 and the
+velocity is derived from them, v = (x_t − x̂0)/σ, trained with the velocity loss weighted
+by σ² (= the x̂0 error). The zero-initialised output then means x̂0 = 0, i.e. the identity
+texture, and the first thing the net learns is the conditional mean (at σ = 1 this *is*
+the regression baseline); a velocity-predicting net instead starts at v = 0, which
+returns the initial noise — on the 2-core demo budget (~50 steps in 2 minutes) its
+samples were still mostly noise (flicker 10× GT's). Sampling is the same Euler
+integration of the same flow either way.
 
 The UNet (per-frame 2D convolutions, pixel-unshuffled by `patch`) mixes time in two ways:
 zero-initialised temporal convolutions (kernel 3) at full latent resolution, and temporal
@@ -22,8 +34,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from avatardyn_models.dtg.backbones import Backbone
+from avatardyn_models.dtg.conditioning import light_frame_normals
 
-COND_CHANNELS = 9
+COND_CHANNELS = 9  # identity colour + identity normal + posed root-frame normal
+SIGMA_MIN = 1e-4  # floor of σ in v = (x_t − x̂0)/σ; the sampler never asks at σ = 0
 
 
 def resize_texture(x: torch.Tensor, size: int) -> torch.Tensor:
@@ -155,24 +169,33 @@ class TinyUNet(nn.Module):
 class TinyBackbone(Backbone):
     """The CPU backbone. resolution: latent texture size (divisible by 4·patch);
     patch: pixel-unshuffle factor in front of the UNet; channels: the UNet's three widths;
-    heads: temporal attention heads; latent_scale: residual units per latent unit."""
+    heads: temporal attention heads; latent_scale: residual units per latent unit;
+    world_normals: also condition on the world-frame normal maps (+3 channels);
+    prediction: "sample" (x̂0, see the module docstring) or "velocity"."""
 
     name = "tiny"
 
     def __init__(self, resolution: int = 64, patch: int = 2, channels: tuple[int, int, int] = (32, 64, 128),
-                 heads: int = 4, latent_scale: float = 0.1):
+                 heads: int = 4, latent_scale: float = 0.1, world_normals: bool = True,
+                 prediction: str = "sample"):
         super().__init__()
         if resolution % (4 * patch):
             raise ValueError(f"tiny backbone resolution {resolution} is not divisible by 4·patch = {4 * patch}")
         self.resolution, self.patch = int(resolution), int(patch)
         self.channels, self.heads = tuple(int(c) for c in channels), int(heads)
         self.latent_scale = float(latent_scale)
+        self.world_normals = bool(world_normals)
+        if prediction not in ("sample", "velocity"):
+            raise ValueError(f"tiny backbone prediction '{prediction}' is not 'sample' or 'velocity'")
+        self.prediction = prediction
         p2 = self.patch**2
-        self.unet = TinyUNet((3 + COND_CHANNELS) * p2, 3 * p2, self.channels, self.heads)
+        cond = COND_CHANNELS + 3 * self.world_normals
+        self.unet = TinyUNet((3 + cond) * p2, 3 * p2, self.channels, self.heads)
 
     def config(self) -> dict:
         return {"resolution": self.resolution, "patch": self.patch, "channels": list(self.channels),
-                "heads": self.heads, "latent_scale": self.latent_scale}
+                "heads": self.heads, "latent_scale": self.latent_scale, "world_normals": self.world_normals,
+                "prediction": self.prediction}
 
     def encode(self, color: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
         residual = _frames(color, self.resolution) - resize_texture(identity, self.resolution)[:, None]
@@ -183,18 +206,31 @@ class TinyBackbone(Backbone):
         return identity[:, None] + residual
 
     def condition(self, identity: torch.Tensor, identity_normal: torch.Tensor,
-                  normals: torch.Tensor) -> torch.Tensor:
+                  normals: torch.Tensor, root_rotation: torch.Tensor | None = None) -> torch.Tensor:
         T = normals.shape[1]
         static = resize_texture(torch.cat([identity, identity_normal], 1), self.resolution)
-        return torch.cat([static[:, None].expand(-1, T, -1, -1, -1), _frames(normals, self.resolution)], 2)
+        posed = _frames(normals, self.resolution)
+        parts = [static[:, None].expand(-1, T, -1, -1, -1), posed]
+        if self.world_normals and root_rotation is not None:
+            parts.append(light_frame_normals(posed, root_rotation))
+        elif self.world_normals:
+            parts.append(posed)
+        return torch.cat(parts, 2)
 
     def velocity(self, latents: torch.Tensor, sigma: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         B, T = latents.shape[:2]
         x = torch.cat([latents, cond.to(latents.dtype)], 2).flatten(0, 1)
         x = F.pixel_unshuffle(x, self.patch) if self.patch > 1 else x
         v = self.unet(x, sigma.to(latents.dtype), T)
-        v = F.pixel_shuffle(v, self.patch) if self.patch > 1 else v
-        return v.unflatten(0, (B, T))
+        out = (F.pixel_shuffle(v, self.patch) if self.patch > 1 else v).unflatten(0, (B, T))
+        if self.prediction == "velocity":
+            return out
+        s = sigma.to(latents.dtype).clamp_min(SIGMA_MIN).reshape(B, 1, 1, 1, 1)
+        return (latents - out) / s
+
+    def sigma_weight(self, sigma: torch.Tensor) -> torch.Tensor:
+        """σ² for sample prediction (the loss becomes the x̂0 error), else 1."""
+        return sigma.square() if self.prediction == "sample" else torch.ones_like(sigma)
 
     def loss_weight(self, valid: torch.Tensor) -> torch.Tensor:
         return (resize_texture(valid.float()[None, None], self.resolution)[0, 0] > 0).float()

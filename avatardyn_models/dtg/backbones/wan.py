@@ -180,7 +180,10 @@ class WanBackbone(Backbone):
         return (video + 1) / 2
 
     def condition(self, identity: torch.Tensor, identity_normal: torch.Tensor,
-                  normals: torch.Tensor) -> torch.Tensor:
+                  normals: torch.Tensor, root_rotation: torch.Tensor | None = None) -> torch.Tensor:
+        """The paper's condition (root-normalized normals only, 48 input channels):
+        `root_rotation` is not used — the pretrained video prior sees the identity's
+        lighting and, unlike tiny, gets no light-frame normals."""
         self.check_frames(normals.shape[1])
         ident = self._encode_video(identity[:, None] * 2 - 1)
         motion = self._encode_video(normals)
