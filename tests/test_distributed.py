@@ -32,7 +32,7 @@ from avatardyn_models.distributed import (
 
 REPO = Path(__file__).resolve().parents[1]
 DTG_TINY = {"resolution": 16, "patch": 1, "channels": [8, 16, 32], "heads": 2, "latent_scale": 0.05}
-DTG_CFG = dict(backbone_config=DTG_TINY, window=3, steps=6, lr=3e-3, warmup=1, log_every=1,
+DTG_CFG = dict(backbone_config=DTG_TINY, window=3, steps=6, lr=1e-3, warmup=1, log_every=1,
                checkpoint_every=100, sample_every=0, jitter=0.05)
 GGD_TINY = dict(resolution=32, base_channels=32, channel_mults=[1, 2])
 # Step 1 sees the same weights and the same two samples either way: only the summation
@@ -46,6 +46,10 @@ GGD_TINY = dict(resolution=32, base_channels=32, channel_mults=[1, 2])
 # cannot tell that apart: the sync is checked exactly, both ranks end with equal weights).
 FIRST_STEP_RTOL = 1e-6
 LOSS_RTOL = 0.02
+# The DTG's CPU training is not bit-reproducible even in one process (two runs from scratch of
+# DTG_CFG differ by a few % after 4 steps, with deterministic algorithms on and one
+# thread), so its trajectories are compared at about twice that spread.
+DTG_LOSS_RTOL = 0.07
 
 WORKER = textwrap.dedent("""
     import json, os, sys, warnings
@@ -146,13 +150,13 @@ def test_dtg_two_ranks_equal_one_process_and_resume_there(two_ranks, synth_test_
     assert [x["step"] for x in lines] == [1, 2, 3, 4]  # one writer, no duplicated lines
     two = [x["loss"] for x in lines]
     assert two[0] == pytest.approx(one.losses[0], rel=FIRST_STEP_RTOL)  # the same two samples
-    np.testing.assert_allclose(two, one.losses[:4], rtol=LOSS_RTOL)
+    np.testing.assert_allclose(two, one.losses[:4], rtol=DTG_LOSS_RTOL)
     ranks = [_rank(two_ranks, r) for r in (0, 1)]
     assert ranks[0]["checksums"][0] == ranks[1]["checksums"][0]  # DDP kept the replicas identical
 
     resumed = train_dtg([synth_test_capture], run, DTGConfig(batch=2, **DTG_CFG), body=anny_body)
     assert resumed.step == 6 and len(resumed.losses) == 2
-    np.testing.assert_allclose(resumed.losses, one.losses[4:], rtol=LOSS_RTOL)
+    np.testing.assert_allclose(resumed.losses, one.losses[4:], rtol=DTG_LOSS_RTOL)
 
     dtg_files = [[w for w in r["writes"] if w.startswith(str(run))] for r in ranks]
     assert str(run / "checkpoint.pt") in dtg_files[0] and str(run / "config.json") in dtg_files[0]

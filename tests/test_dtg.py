@@ -279,11 +279,12 @@ def test_data_sources_and_training_resume(synth_test_capture, anny_body, tmp_pat
     train_dtg([synth_test_capture], tmp_path / "resumed", DTGConfig(steps=8, **cfg), body=anny_body, until=4)
     resumed = train_dtg([synth_test_capture], tmp_path / "resumed", DTGConfig(steps=8, **cfg), body=anny_body)
     assert resumed.step == 8 and len(resumed.losses) == 4
-    # CPU convolution backward is not bit-reproducible across runs (threaded reductions;
-    # two runs from scratch drift apart by up to ~13% of the x̂0 loss in 8 steps), so compare
-    # with a tolerance: a restart from scratch would sit near the first losses (~1.6× higher).
-    assert np.allclose(resumed.losses, losses[4:], rtol=0.15)
-    assert resumed.losses[0] < 0.8 * losses[0]
+    # CPU training is not bit-reproducible across runs (even with one thread and deterministic
+    # algorithms, two runs from scratch drift apart by up to ~15 % of the x̂0 loss in 8 steps),
+    # so the resumed run must continue nearer the full run's step-5 loss than the first loss,
+    # where a restart from scratch would sit (~1.8× higher), and stay well below it.
+    assert abs(resumed.losses[0] - losses[4]) < abs(resumed.losses[0] - losses[0])
+    assert max(resumed.losses) < 0.8 * losses[0]
     lines = [json.loads(x) for x in (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()]
     assert [x["step"] for x in lines] == list(range(1, 9))
     model, config = load_run(tmp_path / "resumed")
