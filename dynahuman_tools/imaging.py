@@ -26,3 +26,15 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def inside_image(uv: np.ndarray, width: int, height: int) -> np.ndarray:
     """[N] bool: pixel coordinates within the image (half a pixel past the centres)."""
     return (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
+
+
+def write_rgb_png(path, rgb: np.ndarray) -> None:
+    """Write [H,W,3] uint8 RGB as a PNG, atomically (RuntimeError if OpenCV cannot encode it)."""
+    import cv2
+
+    from dynahuman_tools.io import write_bytes
+
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode {path}")
+    write_bytes(path, buf.tobytes())

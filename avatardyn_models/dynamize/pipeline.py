@@ -37,7 +37,8 @@ from avatardyn_models.ggd.render_ggd import resolve_checkpoint
 from avatardyn_models.ggd.texel_gaussians import TexelGaussians
 from avatardyn_models.metrics.dynamics import dynamics_energy
 from dynahuman_tools.errors import DynaError
-from dynahuman_tools.io import write_bytes, write_json
+from dynahuman_tools.imaging import write_rgb_png
+from dynahuman_tools.io import write_json
 
 from . import animate
 from .cameras import ORBIT, load_render_cameras, orbit_path
@@ -364,7 +365,7 @@ def _render_methods(methods, posed, cams: dict, out: Path, fps: float, config: D
                     write_ply(gaussians, out / "ply" / method / f"{frame:06d}.ply")
                 for name, cam in cams.items():
                     image = render_image(gaussians, _camera_at(cam, k), config.backend)
-                    _write_png(out / "renders" / method / name / f"{frame:06d}.png", image)
+                    write_rgb_png(out / "renders" / method / name / f"{frame:06d}.png", image)
                     movies[(method, name)].append(image)
                 bar.advance(task)
     for (method, name), images in movies.items():
@@ -449,13 +450,6 @@ def _texture_dynamics(colors, identity: Identity, config: DynamizeConfig, frames
             ref = torch.stack([video.frame(f) for f in keep])
             out["reference"] = round(dynamics_energy(ref, video.identity(), video.valid().long()), 5)
     return out
-
-
-def _write_png(path: Path, rgb: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError(f"OpenCV could not encode {path.name}")
-    write_bytes(path, buf.tobytes())
 
 
 def _write_manifest(out: Path, config: DynamizeConfig, result: DynamizeResult, inputs: _Inputs,

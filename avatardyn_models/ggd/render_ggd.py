@@ -17,13 +17,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
 from avatardyn_models.gaussians import render, write_ply
 from dynahuman_tools.errors import DynaError
-from dynahuman_tools.io import write_bytes
+from dynahuman_tools.imaging import write_rgb_png
 
 from .data import GGDSource
 from .model import CONFIG_NAME, GGDecoder, check_config
@@ -101,7 +100,7 @@ def render_ggd(run: str | Path, dataset: str | Path, out: str | Path, *,
             for name, cam in zip(names, cams):
                 rgb = render(gaussians, [cam], cam.width, cam.height, background=bg, backend=backend).rgb[0]
                 image = (rgb.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
-                _write_png(out / name / f"{frame:06d}.png", image)
+                write_rgb_png(out / name / f"{frame:06d}.png", image)
                 result.images += 1
                 if video:
                     movies[name].append(image)
@@ -134,8 +133,3 @@ def _render_camera(camera, scale: float):
     return cam
 
 
-def _write_png(path: Path, rgb: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError(f"OpenCV could not encode {path.name}")
-    write_bytes(path, buf.tobytes())
