@@ -1,7 +1,9 @@
 """Run every `bench/bench_*.py` and collect their results.
 
 Each benchmark module exposes `main(argv=None) -> dict` and writes its own
-`bench/results/<area>.json`; this script runs them in name order and writes
+`bench/results/<area>.json`; this script runs each in its own process, in name order
+(one process for all of them let thread pools set up by one distort the next: the texture
+timing read ~3× slower after eleven other benchmarks), and writes
 `bench/results/latest.json` plus `bench/results/latest.md` (one section per benchmark).
 Timing figures are medians of repeats with min/max (`bench/_timing.py`); each benchmark
 lists under "notes" what it reports from a single run and why. `python bench/run_all.py
@@ -10,11 +12,11 @@ render dtg` runs only those.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -27,11 +29,11 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 
-def _load(path: Path):
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def _run(path: Path, args: list[str]) -> dict:
+    """Run one benchmark script in its own process (thread pools and JIT caches set up by one
+    benchmark must not slow down or speed up the next) and read the results it wrote."""
+    subprocess.run([sys.executable, str(path), *args], check=True, cwd=HERE.parent)
+    return json.loads((RESULTS / f"{path.stem.removeprefix('bench_')}.json").read_text(encoding="utf-8"))
 
 
 def cpu_model() -> str:
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"== {name}", flush=True)
         start = time.perf_counter()
         try:
-            results["benchmarks"][name] = _load(path).main(list(ARGS.get(name, [])))
+            results["benchmarks"][name] = _run(path, list(ARGS.get(name, [])))
             results["benchmarks"][name]["bench_wall_s"] = round(time.perf_counter() - start, 1)
         except Exception:
             traceback.print_exc()
