@@ -39,6 +39,7 @@ def demo(
         console.print(report.eval_table.read_text(encoding="utf-8").split("\n\n")[0])
     console.print(f"report: {report.report}")
     console.print(f"video:  {report.video}")
+    console.print(f"4D viewer: dyna view {report.out / 'dynamize'}")
 
 
 def register(app: typer.Typer) -> None:

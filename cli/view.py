@@ -18,7 +18,7 @@ def view(
 ) -> None:
     """Orbit a dynamic Gaussian avatar while it plays (served on 127.0.0.1 only).
 
-    Example:  dyna view demo_out --port 8000   (or: dyna view demo_out --static-html avatar.html)
+    Example:  dyna view demo_out/dynamize --port 8000   (or: dyna view demo_out/dynamize --static-html avatar.html)
     """
     from avatardyn_models.viewer import make_server, prepare_site, write_static_html
 
