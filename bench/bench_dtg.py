@@ -5,18 +5,25 @@
 Step time: median, min, max of `--repeats` optimizer steps after one warm-up step, on CPU
 and, when a CUDA device is present, on it (synchronized).
 
-Quality: `dyna synth` captures of one subject (4 cameras at 128², GT textures 128²; the
-demo's 16 cameras only slow the synthesis, GT textures do not depend on them) on two
-training motions and one held-out motion. The tiny DTG (flow) and the regression
+Quality: `dyna synth` captures (4 cameras at 128², GT textures 128²; the demo's 16
+cameras only slow the synthesis, GT textures do not depend on them) of six training clips —
+subject 0 in walk+reach, squat+wave, turn+jump, turn+wave, subject 2 in turn+reach,
+subject 3 in walk+squat — and two evaluation clips of a motion no training clip contains
+(jog+arm_raise): by training subject 0 (`held_out_motion`) and by subject 1, never seen
+(`held_out_subject`). The turning clips matter: the GT textures carry the capture's fixed
+lighting, so a texel's colour follows its *world* normal, and the jog turns 1.5 rad in 2 s;
+trained on walk+reach and squat+wave only (≤ 0.9 rad of yaw) the model never saw most
+texels facing the key light from the jog's angles and under-predicted the residual by 40 %
+(region correlation 0.71, energy 0.62×). The tiny DTG (flow) and the regression
 baseline (same net, no noise) train for the given minutes each on the GT texture videos;
-both then generate the held-out motion from its bare-body normal maps and root rotations
-(tiny at 32², patch 2, window 16, batch 2, AdamW 2e-3 after a 10-step warm-up: on 2
-shared cores a run gets only ~50–150 steps, so a 50-step warm-up used to span it all).
+both then generate the evaluation clips from their bare-body normal maps and root
+rotations (tiny at 32², patch 2, window 16, batch 2, AdamW 2e-3 after a 10-step warm-up).
 Metrics (`avatardyn_models.metrics.dynamics`) compare against the GT at the working
 resolution, over garment regions: the GT garment texels (mean cloth displacement of
 `gt/cloth.npz` above half the 3 mm loose fit) split by body part (argmax of the texels'
-LBS part weights), parts under 16 texels dropped. Reference rows: the identity held
-static, and the GT delayed by one frame (what a correct but late prediction scores).
+LBS part weights), parts under 16 texels dropped. Reference rows: the static identity
+texture (what a static-texture avatar shows in texture space), and the GT delayed by one
+frame (what a correct but late prediction scores).
 Writes bench/results/dtg.json.
 """
 
@@ -36,8 +43,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import cuda_sync, repeat  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "dtg.json"
-TRAIN_MOTIONS = (("walk", "reach"), ("squat", "wave"))
-HELD_OUT = ("jog", "arm_raise")
+TRAIN_CLIPS = ((("walk", "reach"), 0), (("squat", "wave"), 0), (("turn", "jump"), 0), (("turn", "wave"), 0),
+               (("turn", "reach"), 2), (("walk", "squat"), 3))  # (motions, subject)
+EVAL_CLIPS = {"held_out_motion": (("jog", "arm_raise"), 0), "held_out_subject": (("jog", "arm_raise"), 1)}
 
 
 def step_time(repeats: int, resolution: int = 64, window: int = 16, batch: int = 2,
@@ -94,22 +102,27 @@ def garment_mask(capture: Path, body, resolution: int) -> torch.Tensor:
     return resize_texture(texels[None, None].float(), resolution)[0, 0] > 0.5
 
 
+def clip_capture(workdir: Path, motions: tuple[str, ...], subject: int, frames: int) -> Path:
+    """A `dyna synth` capture of `subject` performing `motions` (cached in `workdir`)."""
+    from dynahuman_tools.synth import preset, synthesize
+
+    out = workdir / f"{'+'.join(motions)}_s{subject}_f{frames}"
+    if not (out / "synth.json").is_file():
+        synthesize(out, preset("demo", frames=frames, motions=motions, seed=0, subject_seed=subject, cameras=4,
+                               resolution=128, texture_resolution=128, atlas_resolution=128))
+    return out
+
+
 def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = True) -> dict:
     from avatardyn_models.dtg.data import load_sequence
     from avatardyn_models.dtg.sample import generate
     from avatardyn_models.dtg.train import DTGConfig, load_run, train_dtg
     from avatardyn_models.metrics.dynamics import dynamics_report, garment_regions
     from dynahuman_tools.body import load_body_model
-    from dynahuman_tools.synth import preset, synthesize
 
     body = load_body_model("anny")
-    caps = []
-    for k, motions in enumerate((*TRAIN_MOTIONS, HELD_OUT)):
-        out = workdir / f"cap{k}"
-        if not (out / "synth.json").is_file():
-            synthesize(out, preset("demo", frames=frames, motions=motions, seed=0, cameras=4, resolution=128,
-                                   texture_resolution=128, atlas_resolution=128))
-        caps.append(out)
+    train = [clip_capture(workdir, m, s, frames) for m, s in TRAIN_CLIPS]
+    evals = {name: clip_capture(workdir, m, s, frames) for name, (m, s) in EVAL_CLIPS.items()}
     res, window = 32, 16
     # patch 2: the UNet runs at 16² (3× faster steps than patch 1 on 2 cores); the residual
     # at 32² is smooth shading, which pixel-unshuffling keeps exactly.
@@ -119,31 +132,31 @@ def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = Tr
                   max_minutes=minutes, sample_steps=20)
     runs = {}
     for objective in ("flow", "regression"):
-        cfg = DTGConfig(objective=objective, **common)
-        cfg.steps = 100000
-        result = train_dtg(caps[:2], workdir / objective, cfg, body=body, resume=False)
+        result = train_dtg(train, workdir / objective, DTGConfig(objective=objective, **common), body=body,
+                           resume=False)
         runs[objective] = {"steps": result.step, "seconds": result.seconds,
                            "final_loss": statistics.mean(result.losses[-20:])}
-    held = load_sequence(caps[2], body, res)
-    regions = garment_regions(body_part_regions(body, res), garment_mask(caps[2], body, res))
-    T = len(held)
-    out = {}
-    for objective in ("flow", "regression"):
-        model, cfg = load_run(workdir / objective)
-        video = generate(model, held.identity[None], held.identity_normal[None], held.normals[None], steps=20,
-                         root_rotation=held.root_rotation[None], window=window, overlap=4,
-                         shared_noise=cfg.shared_noise,
-                         regression=objective == "regression")[0]
-        out[objective] = dynamics_report(video, held.color, held.identity, regions)
-    static = held.identity[None].expand(T, -1, -1, -1)
-    out["static_identity"] = dynamics_report(static, held.color, held.identity, regions)
-    delayed = torch.cat([held.color[:1], held.color[:-1]])
-    out["gt_delayed_1"] = dynamics_report(delayed, held.color, held.identity, regions)
-    return {"regions": {"count": int(regions.max()), "texels": torch.bincount(regions.flatten())[1:].tolist()},
-            "train": runs, "held_out_motion": "+".join(HELD_OUT),
-            "train_motions": ["+".join(m) for m in TRAIN_MOTIONS], "frames": frames, "resolution": res,
-            "world_normals": world_normals,
-            "metrics": out}
+    models = {objective: load_run(workdir / objective) for objective in runs}
+    metrics, regions_info = {}, {}
+    for name, capture in evals.items():
+        held = load_sequence(capture, body, res)
+        regions = garment_regions(body_part_regions(body, res), garment_mask(capture, body, res))
+        regions_info[name] = {"count": int(regions.max()), "texels": torch.bincount(regions.flatten())[1:].tolist()}
+        out = {}
+        for objective, (model, cfg) in models.items():
+            video = generate(model, held.identity[None], held.identity_normal[None], held.normals[None], steps=20,
+                             root_rotation=held.root_rotation[None], window=window, overlap=4,
+                             shared_noise=cfg.shared_noise, regression=objective == "regression")[0]
+            out[objective] = dynamics_report(video, held.color, held.identity, regions)
+        static = held.identity[None].expand(len(held), -1, -1, -1)
+        out["static_identity"] = dynamics_report(static, held.color, held.identity, regions)
+        delayed = torch.cat([held.color[:1], held.color[:-1]])
+        out["gt_delayed_1"] = dynamics_report(delayed, held.color, held.identity, regions)
+        metrics[name] = out
+    return {"regions": regions_info, "train": runs,
+            "train_clips": [{"motions": "+".join(m), "subject": s} for m, s in TRAIN_CLIPS],
+            "eval_clips": {name: {"motions": "+".join(m), "subject": s} for name, (m, s) in EVAL_CLIPS.items()},
+            "frames": frames, "resolution": res, "world_normals": world_normals, "metrics": metrics}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -173,10 +186,11 @@ def main(argv: list[str] | None = None) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             result["quality"] = quality(args.minutes, args.frames, args.workdir or Path(tmp),
                                         world_normals=not args.no_world_normals)
-        print(f"{'model':18s} {'energy×':>8s} {'flicker×':>8s} {'corr':>6s} {'KID':>8s}")
-        for name, m in result["quality"]["metrics"].items():
-            print(f"{name:18s} {m['energy_ratio']:8.2f} {m['flicker_ratio']:8.2f} "
-                  f"{m['region_correlation']:6.2f} {m['kid']:8.4f}")
+        print(f"{'clip':17s} {'model':16s} {'energy×':>8s} {'flicker×':>8s} {'corr':>6s} {'KID':>8s}")
+        for clip, rows in result["quality"]["metrics"].items():
+            for name, m in rows.items():
+                print(f"{clip:17s} {name:16s} {m['energy_ratio']:8.2f} {m['flicker_ratio']:8.2f} "
+                      f"{m['region_correlation']:6.2f} {m['kid']:8.4f}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     from dynahuman_tools.io import write_json
 

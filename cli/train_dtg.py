@@ -30,6 +30,10 @@ def dtg(
 ) -> None:
     """Train a DTG (rectified flow in texture space) and write config, checkpoints, metrics.jsonl.
 
+    Texture videos keep the capture's fixed lighting, so give it clips that turn the body
+    through the orientations it will generate (e.g. a `turn` clip): trained on walking and
+    squatting only, the tiny DTG under-predicted a jog's turning by 40 % (bench/bench_dtg.py).
+
     Example:  dyna train dtg --data out/demo --backbone tiny --window 16 --steps 3000 --out runs/dtg
     """
     from avatardyn_models.dtg.train import DTGConfig, train_dtg

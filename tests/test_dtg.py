@@ -219,6 +219,23 @@ def test_wan_tiny_offline_zero_init_and_lora_roundtrip(tiny_wan, tmp_path):
         WanBackbone.from_pretrained(tmp_path / "nowhere")
 
 
+def test_wan_step_benchmark_runs_the_training_step_at_test_size():
+    """bench/bench_wan.py (the GPU measurement of issue 8) on the tiny configs on CPU."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "bench_wan.py"
+    spec = importlib.util.spec_from_file_location("bench_wan", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = bench.main(["--tiny", "--repeats", "1"])
+    assert out["device"] == "cpu" and out["latents"] == [2, 16, 4, 4] and out["dtype"] == "float32"
+    assert 0 < out["trainable_params"] < out["params"] and np.isfinite(out["loss"])
+    for part in ("step", "vae_encode", "transformer_fwd_bwd"):
+        assert out[part]["median_s"] > 0 and out[part]["repeats"] == 1
+    assert out["peak_memory_gib"] is None
+
+
 def test_metrics_on_known_videos():
     T, R = 20, 16
     ident = torch.full((3, R, R), 0.5)

@@ -309,6 +309,27 @@ def data_texels(data):
     return TexelGaussians.for_body(data.body, data.resolution)
 
 
+def test_training_with_local_vgg19_weights_uses_idmrf(tmp_path, ggd_source):
+    """`--vgg19-weights` in a real training run: the term is on, logged finite and
+    positive every step, part of the loss, and the run records the weights file."""
+    weights = tmp_path / "vgg19.pth"
+    _random_vgg_file(weights)
+    config = _train_config(tmp_path, "mrf", steps=3, vgg19_weights=str(weights), lambda_idmrf=0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # no "ID-MRF loss disabled" warning
+        result = train_ggd([ggd_source], GGDConfig(**TINY), config, progress=False)
+    assert result.idmrf_enabled
+    records = [json.loads(line) for line in (result.run_dir / "metrics.jsonl").read_text().splitlines()]
+    train = [r for r in records if r["kind"] == "train"]
+    assert len(train) == 3
+    for r in train:
+        assert math.isfinite(r["idmrf"]) and r["idmrf"] > 0
+        parts = r["l1"] + 0.1 * r["ssim"] + 0.005 * r["reg"] + 0.01 * r["idmrf"]
+        assert math.isclose(r["loss"], parts, rel_tol=1e-4)
+    run = json.loads((result.run_dir / "run.json").read_text())
+    assert run["train"]["vgg19_weights"] == str(weights)
+
+
 def test_resume_reproduces_next_step_loss(tmp_path, ggd_source):
     straight = _quiet_train([ggd_source], GGDConfig(**TINY), _train_config(tmp_path, "a", steps=4))
     _quiet_train([ggd_source], GGDConfig(**TINY), _train_config(tmp_path, "b", steps=3))
