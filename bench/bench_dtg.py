@@ -1,6 +1,6 @@
-"""DTG benchmark: tiny-backbone training step time, and quality on a held-out motion.
+"""DTG benchmark: tiny-backbone training step time, and quality on a held-out motion and subject.
 
-    python bench/bench_dtg.py [--minutes 4] [--frames 60] [--repeats 5] [--skip-quality]
+    python bench/bench_dtg.py [--minutes 4] [--frames 60] [--repeats 5] [--skip-quality] [--workdir DIR]
 
 Step time: median, min, max of `--repeats` optimizer steps after one warm-up step, on CPU
 and, when a CUDA device is present, on it (synchronized).
@@ -24,7 +24,7 @@ resolution, over garment regions: the GT garment texels (mean cloth displacement
 LBS part weights), parts under 16 texels dropped. Reference rows: the static identity
 texture (what a static-texture avatar shows in texture space), and the GT delayed by one
 frame (what a correct but late prediction scores).
-Writes bench/results/dtg.json.
+Writes bench/results/dtg.json (or `--out`).
 """
 
 from __future__ import annotations
@@ -160,12 +160,14 @@ def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = Tr
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=4.0, help="training minutes per model")
-    parser.add_argument("--frames", type=int, default=60)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--workdir", type=Path, default=None)
-    parser.add_argument("--skip-quality", action="store_true")
+    parser.add_argument("--frames", type=int, default=60, help="frames per synthesized clip")
+    parser.add_argument("--repeats", type=int, default=5, help="timed optimizer steps")
+    parser.add_argument("--workdir", type=Path, default=None,
+                        help="keeps the synthesized captures between runs (default: a temp folder)")
+    parser.add_argument("--skip-quality", action="store_true", help="time the step only")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="result JSON")
     parser.add_argument("--no-world-normals", action="store_true",
                         help="ablation: condition on root-normalized normals only")
     args = parser.parse_args(argv)
@@ -191,10 +193,9 @@ def main(argv: list[str] | None = None) -> dict:
             for name, m in rows.items():
                 print(f"{clip:17s} {name:16s} {m['energy_ratio']:8.2f} {m['flicker_ratio']:8.2f} "
                       f"{m['region_correlation']:6.2f} {m['kid']:8.4f}")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
     from dynahuman_tools.io import write_json
 
-    write_json(RESULTS, result)
+    write_json(args.out, result)
     return result
 
 

@@ -17,9 +17,12 @@ import pytest
 import torch
 
 from avatardyn_models.gaussians import CameraBatch, Gaussians, render
+from avatardyn_models.gaussians.cuda import gsplat_intrinsics
 from avatardyn_models.gaussians.reference import (
     ALPHA_MAX,
     ALPHA_MIN,
+    EPS2D,
+    NEAR_PLANE,
     T_MIN,
     project,
     render_reference,
@@ -203,3 +206,27 @@ def test_cuda_matches_cpu(scene):
     for a, b in zip(cuda_out, cpu_out):
         torch.testing.assert_close(a.cpu(), b, rtol=0, atol=1e-4)
     assert_grads_close({k: v.cpu() for k, v in g_cuda.items()}, g_cpu)
+
+
+def test_cameras_handed_to_gsplat_project_where_ours_do(scene):
+    """Runs without a GPU. gsplat's pure-torch projection (the definition its CUDA kernels
+    are tested against) of the cameras as `render_cuda` passes them lands exactly on ours:
+    same quaternion order and normalisation, view matrices, half-pixel shift, 0.3 px
+    low-pass and Jacobian clamp beyond the field of view."""
+    gsplat_torch = pytest.importorskip("gsplat.cuda._torch_impl")
+    gs = scene.to(torch.float64)
+    batch = CameraBatch.from_cameras(cameras(), dtype=torch.float64)
+    covars, _ = gsplat_torch._quat_scale_to_covar_preci(gs.quats, gs.scales, compute_preci=False)
+    radii, means2d, depths, conics, _ = gsplat_torch._fully_fused_projection(
+        gs.means, covars, batch.viewmats, gsplat_intrinsics(batch.Ks), W, H,
+        eps2d=EPS2D, near_plane=NEAR_PLANE)
+    for b in range(len(cameras())):
+        xy, conic, z, valid, _ = project(gs.means, gs.quats, gs.scales, batch.viewmats[b],
+                                         batch.Ks[b], W, H)
+        drawn = (radii[b] > 0).any(-1)
+        assert drawn.sum() > 100 and not (drawn & ~valid).any()
+        far_off_screen = (xy[:, 0] < -0.3 * W) | (xy[:, 0] > 1.3 * W)
+        assert (far_off_screen & valid).any()  # where the Jacobian clamp acts
+        torch.testing.assert_close(means2d[b][valid] - 0.5, xy[valid], rtol=1e-12, atol=1e-9)
+        torch.testing.assert_close(conics[b][valid], conic[valid], rtol=1e-9, atol=1e-12)
+        torch.testing.assert_close(depths[b][valid], z[valid], rtol=1e-12, atol=1e-12)
