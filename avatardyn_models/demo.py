@@ -2,7 +2,7 @@
 
 Every step runs the real code; only sizes are small (`DemoSizes`):
 
-1. synth: a training subject (seed 0, walk → reach), and a held-out subject (seed 1) twice:
+1. synth: a training subject (seed 0, walk → turn → reach), and a held-out subject (seed 1) twice:
    standing still in the A-pose (its "static avatar": a still multi-view capture) and
    performing a motion neither subject was captured in (jog → wave: the reference).
 2. `dyna run` on the training capture (ingest → … → embed-textures).
@@ -32,7 +32,10 @@ from dynahuman_tools.run.pipeline import PipelineOptions, run_pipeline
 from dynahuman_tools.synth import preset as synth_preset
 from dynahuman_tools.synth import synthesize
 
-TRAIN_MOTIONS = ("walk", "reach")
+# The turn matters: textures keep the capture's fixed lighting, so the DTG must see the body
+# face the lights from many angles (the jog turns; walk → reach alone gave 0.76× the
+# reference's texture dynamics in the demo, walk → turn → reach 0.87×).
+TRAIN_MOTIONS = ("walk", "turn", "reach")
 HELD_OUT_MOTIONS = ("jog", "wave")
 
 

@@ -1,6 +1,6 @@
 """The whole capture-processing chain on the demo capture, measured against its ground truth.
 
-Synthesizes the demo's training subject (`dyna synth --preset demo`, walk → reach) once,
+Synthesizes the demo's training subject (`dyna synth --preset demo`, walk → turn → reach) once,
 then runs `dyna run` on it — ingest → reconstruct → markers (built-in detector) → track →
 deform → embed-textures — `--repeats` times, each into a fresh dataset, and reports the
 wall time per stage (median, min, max) and the error the last run leaves against the
