@@ -34,8 +34,9 @@ from _timing import cuda_sync, repeat  # noqa: E402
 RESULTS = Path(__file__).parent / "results" / "wan.json"
 
 
-def build_backbone(pretrained: Path | None, workdir: Path, *, tiny: bool, resolution: int, device: str):
-    """The `wan` backbone on `device`: from `pretrained`, else from random weights."""
+def build_backbone(pretrained: Path | None, workdir: Path, *, tiny: bool, resolution: int, device: str,
+                   dtype: str):
+    """The `wan` backbone on `device` in `dtype`: from `pretrained`, else from random weights."""
     from avatardyn_models.dtg.backbones.wan import (
         TINY_TRANSFORMER,
         TINY_VAE,
@@ -47,7 +48,6 @@ def build_backbone(pretrained: Path | None, workdir: Path, *, tiny: bool, resolu
     if pretrained is None:
         transformer, vae = (TINY_TRANSFORMER, TINY_VAE) if tiny else (WAN_1_3B, {})
         pretrained = write_random_pretrained(workdir / "wan_random", transformer, vae)
-    dtype = "bfloat16" if device == "cuda" else "float32"
     return WanBackbone.from_pretrained(pretrained, resolution=resolution, dtype=dtype).to(device)
 
 
@@ -118,10 +118,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--frames", type=int, default=49)
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--tiny", action="store_true", help="test-size configs on CPU (checks the script)")
+    parser.add_argument("--dtype", choices=("auto", "float32", "bfloat16"), default="auto",
+                        help="auto: bfloat16 on CUDA (as training runs there), float32 with --tiny")
     args = parser.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
     device = "cpu" if args.tiny else "cuda"
     frames, resolution = (5, 32) if args.tiny else (args.frames, args.resolution)
+    dtype = args.dtype if args.dtype != "auto" else ("float32" if args.tiny else "bfloat16")
     result = {"notes": [f"median of {args.repeats} repeats after a warm-up each; weights "
                         f"{'from ' + str(args.pretrained) if args.pretrained else 'random (same architecture)'}"]}
     if device == "cuda" and not torch.cuda.is_available():
@@ -130,7 +133,7 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         with tempfile.TemporaryDirectory() as tmp:
             backbone = build_backbone(args.pretrained, Path(tmp), tiny=args.tiny, resolution=resolution,
-                                      device=device)
+                                      device=device, dtype=dtype)
             result.update(measure(backbone, frames, resolution, args.repeats, device))
         peak = result["peak_memory_gib"]
         print(f"wan step on {result['device']} ({frames}×{resolution}², latents {result['latents']}, "

@@ -219,8 +219,38 @@ def test_wan_tiny_offline_zero_init_and_lora_roundtrip(tiny_wan, tmp_path):
         WanBackbone.from_pretrained(tmp_path / "nowhere")
 
 
-def test_wan_step_benchmark_runs_the_training_step_at_test_size():
-    """bench/bench_wan.py (the GPU measurement of issue 8) on the tiny configs on CPU."""
+def test_wan_bfloat16_keeps_trained_tensors_float32_and_matches_float32(tiny_wan):
+    """GPU training runs in bfloat16: frozen weights bfloat16, LoRA + patch embedding
+    float32 (an AdamW step of 1e-4 on a weight of 0.05 rounds away in bfloat16), and the
+    velocity agrees with the float32 model's to bfloat16 precision."""
+    from avatardyn_models.dtg.backbones.wan import WanBackbone
+
+    half = WanBackbone.from_pretrained(tiny_wan, resolution=32, dtype="bfloat16")
+    full = WanBackbone.from_pretrained(tiny_wan, resolution=32)
+    trained = {n: p.dtype for n, p in half.transformer.named_parameters() if p.requires_grad}
+    frozen = {n: p.dtype for n, p in half.transformer.named_parameters() if not p.requires_grad}
+    assert any("lora_A" in n for n in trained) and "patch_embedding.weight" in trained
+    assert set(trained.values()) == {torch.float32}
+    assert frozen["blocks.0.attn1.to_q.base_layer.weight"] == torch.bfloat16
+    col, ident = torch.rand(1, 5, 3, 32, 32), torch.rand(1, 3, 32, 32)
+    normals = torch.rand(1, 5, 3, 32, 32) * 2 - 1
+    sigma = torch.tensor([0.4])
+    v = {}
+    for name, b in (("half", half), ("full", full)):
+        z, cond = b.encode(col, ident), b.condition(ident, ident, normals)
+        v[name] = b.velocity(z, sigma, cond)
+    assert v["half"].dtype == torch.float32
+    # At step 0 (the pretrained model) bfloat16 is 0.4 % off here; random trained-looking
+    # LoRAs make this tiny random net chaotic enough that no tolerance would mean much.
+    assert (v["half"] - v["full"]).abs().max() < 0.02 * v["full"].abs().max()
+    v["half"].square().mean().backward()
+    assert half.transformer.patch_embedding.weight.grad.dtype == torch.float32
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_wan_step_benchmark_runs_the_training_step_at_test_size(dtype):
+    """bench/bench_wan.py (the GPU measurement of issue 8) on the tiny configs on CPU, also
+    in the bfloat16 it runs in on CUDA (mixed dtypes would only fail there otherwise)."""
     import importlib.util
     from pathlib import Path
 
@@ -228,8 +258,8 @@ def test_wan_step_benchmark_runs_the_training_step_at_test_size():
     spec = importlib.util.spec_from_file_location("bench_wan", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    out = bench.main(["--tiny", "--repeats", "1"])
-    assert out["device"] == "cpu" and out["latents"] == [2, 16, 4, 4] and out["dtype"] == "float32"
+    out = bench.main(["--tiny", "--repeats", "1", "--dtype", dtype])
+    assert out["device"] == "cpu" and out["latents"] == [2, 16, 4, 4] and out["dtype"] == dtype
     assert 0 < out["trainable_params"] < out["params"] and np.isfinite(out["loss"])
     for part in ("step", "vae_encode", "transformer_fwd_bwd"):
         assert out[part]["median_s"] > 0 and out[part]["repeats"] == 1

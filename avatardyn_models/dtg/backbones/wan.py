@@ -9,7 +9,11 @@ identity texture (one frame, repeated over the latent frames) and the normal-map
 VAE-encoded too and concatenated on channels, so the patch embedding grows from 16 to 48
 input channels. The new input weights start at zero, so at step 0 the model is exactly
 the pretrained one. Training updates a LoRA (peft, rank 32 on attention q/k/v/out and the
-FFN projections) plus the patch embedding; everything else is frozen. There is no text
+FFN projections) plus the patch embedding; everything else is frozen. With
+`dtype="bfloat16"` (GPU training) the frozen weights are bfloat16 and the transformer runs
+under bfloat16 autocast, but the trained tensors stay float32: an AdamW step of lr 1e-4 on
+a weight of 0.05 is below half of bfloat16's spacing there (2.4e-4, 8-bit mantissa) and
+would round away. There is no text
 encoder: the prompt embedding is zeros [B, 512, text_dim], which is what Wan pipelines
 pad prompts with. `lora_scale` scales the LoRA at sampling (paper: 1.0 monocular, 0.8
 multi-view avatars).
@@ -120,6 +124,9 @@ class WanBackbone(Backbone):
         transformer.add_adapter(LoraConfig(r=self.lora_rank, lora_alpha=self.lora_alpha,
                                            init_lora_weights=True, target_modules=LORA_TARGETS))
         transformer.patch_embedding.requires_grad_(True)
+        for p in transformer.parameters():
+            if p.requires_grad:
+                p.data = p.data.float()
         if self.gradient_checkpointing:
             transformer.enable_gradient_checkpointing()
         self.transformer, self.vae = transformer, vae
@@ -155,7 +162,8 @@ class WanBackbone(Backbone):
 
     @property
     def compute_dtype(self) -> torch.dtype:
-        return self.transformer.patch_embedding.weight.dtype
+        """dtype of the frozen weights and of the forward pass (trained tensors: float32)."""
+        return getattr(torch, self.dtype_name)
 
     @torch.no_grad()
     def _encode_video(self, video: torch.Tensor) -> torch.Tensor:
@@ -193,8 +201,10 @@ class WanBackbone(Backbone):
         x = torch.cat([latents, cond], 2).permute(0, 2, 1, 3, 4).to(self.compute_dtype)
         B = x.shape[0]
         text = torch.zeros(B, TEXT_TOKENS, self.transformer.config.text_dim, dtype=x.dtype, device=x.device)
-        out = self.transformer(x, timestep=(sigma * 1000).to(x.device), encoder_hidden_states=text,
-                               attention_kwargs={"scale": self.lora_scale}, return_dict=False)[0]
+        mixed = self.compute_dtype != torch.float32
+        with torch.autocast(x.device.type, dtype=self.compute_dtype, enabled=mixed):
+            out = self.transformer(x, timestep=(sigma * 1000).to(x.device), encoder_hidden_states=text,
+                                   attention_kwargs={"scale": self.lora_scale}, return_dict=False)[0]
         return out.float().permute(0, 2, 1, 3, 4)
 
     def loss_weight(self, valid: torch.Tensor) -> torch.Tensor:
@@ -212,7 +222,7 @@ class WanBackbone(Backbone):
         from peft.utils import set_peft_model_state_dict
 
         lora = {k[len("lora."):]: v for k, v in state.items() if k.startswith("lora.")}
-        patch = {k[len("patch_embedding."):]: v.to(self.compute_dtype) for k, v in state.items()
+        patch = {k[len("patch_embedding."):]: v.float() for k, v in state.items()
                  if k.startswith("patch_embedding.")}
         result = set_peft_model_state_dict(self.transformer, lora)
         unexpected = getattr(result, "unexpected_keys", None)
