@@ -70,8 +70,7 @@ def _capsule_man(n: int) -> tuple[np.ndarray, np.ndarray, str]:
              ((0, 0, 0.8), (0, 0, 1.4), 0.16), ((-0.2, 0, 1.35), (-0.5, 0, 0.8), 0.05),
              ((0.2, 0, 1.35), (0.5, 0, 0.8), 0.05), ((0, 0, 1.5), (0, 0, 1.62), 0.09)]
     pick = rng.integers(0, len(parts), n)
-    a, b, r = (np.array([p[i] for p in parts], dtype=object) for i in range(3))
-    a, b, r = np.stack(a[pick]), np.stack(b[pick]), r[pick].astype(float)
+    a, b, r = (np.array([p[i] for p in parts], dtype=float)[pick] for i in range(3))
     axis = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
     ortho = np.cross(axis, rng.normal(size=(n, 3)))
     ortho /= np.linalg.norm(ortho, axis=1, keepdims=True)
@@ -152,7 +151,7 @@ print(time.perf_counter() - t0)
 
 
 def jit_seconds(cache_dir: str | None) -> float:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     out = subprocess.run([sys.executable, "-c", _JIT_SNIPPET], env=env, capture_output=True,

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import av
 import numpy as np
 import torch
 
@@ -21,6 +20,8 @@ def to_uint8(video: torch.Tensor, size: int | None = None) -> np.ndarray:
 
 def write_mp4(path: str | Path, frames: np.ndarray, fps: float = 30.0) -> Path:
     """[T,H,W,3] uint8 RGB (H, W even) → H.264 mp4, atomically."""
+    import av  # here, not at the top: the Wan step benchmark runs on GPU machines without PyAV
+
     path = Path(path)
     with atomic_path(path) as tmp:
         with av.open(str(tmp), mode="w") as container:

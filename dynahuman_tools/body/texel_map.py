@@ -40,7 +40,6 @@ from typing import Any, ClassVar
 import numba
 import numpy as np
 import torch
-from scipy import ndimage
 
 from dynahuman_tools.io import write_npz
 
@@ -205,6 +204,10 @@ class TexelMap:
 
         valid = inside.copy()
         if dilation > 0 and inside.any():
+            # Imported here: the texture-space models load without scipy, which
+            # bench/gpu_checks.sh does not carry to a GPU machine (a 35 MB wheel).
+            from scipy import ndimage
+
             dist, (near_i, near_j) = ndimage.distance_transform_edt(~inside, return_indices=True)
             ring = ~inside & (dist <= dilation)
             ri, rj = np.nonzero(ring)
