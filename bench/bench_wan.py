@@ -35,19 +35,22 @@ RESULTS = Path(__file__).parent / "results" / "wan.json"
 
 
 def build_backbone(pretrained: Path | None, workdir: Path, *, tiny: bool, resolution: int, device: str,
-                   dtype: str):
-    """The `wan` backbone on `device` in `dtype`: from `pretrained`, else from random weights."""
+                   dtype: str = "auto"):
+    """The `wan` backbone on `device` in `dtype` ("auto": as `dyna train dtg` picks for the
+    device): from `pretrained`, else from random weights."""
     from avatardyn_models.dtg.backbones.wan import (
         TINY_TRANSFORMER,
         TINY_VAE,
         WAN_1_3B,
         WanBackbone,
+        training_dtype,
         write_random_pretrained,
     )
 
     if pretrained is None:
         transformer, vae = (TINY_TRANSFORMER, TINY_VAE) if tiny else (WAN_1_3B, {})
         pretrained = write_random_pretrained(workdir / "wan_random", transformer, vae)
+    dtype = training_dtype(device) if dtype == "auto" else dtype
     return WanBackbone.from_pretrained(pretrained, resolution=resolution, dtype=dtype).to(device)
 
 
@@ -119,12 +122,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--tiny", action="store_true", help="test-size configs on CPU (checks the script)")
     parser.add_argument("--dtype", choices=("auto", "float32", "bfloat16"), default="auto",
-                        help="auto: bfloat16 on CUDA (as training runs there), float32 with --tiny")
+                        help="auto: as `dyna train dtg` picks (bfloat16 on CUDA, float32 on CPU)")
     args = parser.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
     device = "cpu" if args.tiny else "cuda"
     frames, resolution = (5, 32) if args.tiny else (args.frames, args.resolution)
-    dtype = args.dtype if args.dtype != "auto" else ("float32" if args.tiny else "bfloat16")
     result = {"notes": [f"median of {args.repeats} repeats after a warm-up each; weights "
                         f"{'from ' + str(args.pretrained) if args.pretrained else 'random (same architecture)'}"]}
     if device == "cuda" and not torch.cuda.is_available():
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         with tempfile.TemporaryDirectory() as tmp:
             backbone = build_backbone(args.pretrained, Path(tmp), tiny=args.tiny, resolution=resolution,
-                                      device=device, dtype=dtype)
+                                      device=device, dtype=args.dtype)
             result.update(measure(backbone, frames, resolution, args.repeats, device))
         peak = result["peak_memory_gib"]
         print(f"wan step on {result['device']} ({frames}×{resolution}², latents {result['latents']}, "

@@ -46,8 +46,9 @@ def dtg(
         if pretrained is None:
             raise DynaError("--backbone wan needs --pretrained", path=None,
                             fix="pass a local Wan2.1-T2V-1.3B diffusers folder (never downloaded)")
-        cfg.update(pretrained=str(pretrained), lora_rank=lora_rank,
-                   dtype="bfloat16" if device.startswith("cuda") else "float32")
+        from avatardyn_models.dtg.backbones.wan import training_dtype
+
+        cfg.update(pretrained=str(pretrained), lora_rank=lora_rank, dtype=training_dtype(device))
     config = DTGConfig(backbone=backbone, backbone_config=cfg, window=window, batch=batch, steps=steps,
                        lr=lr if lr is not None else (1e-3 if backbone == "tiny" else 1e-4),
                        objective=objective, shared_noise=shared_noise, max_minutes=max_minutes,

@@ -52,6 +52,11 @@ _PRETRAINED_FIX = ("pass --pretrained a local diffusers folder of Wan2.1-T2V-1.3
                    "(with transformer/ and vae/ subfolders); it is never downloaded")
 
 
+def training_dtype(device: str) -> str:
+    """The frozen weights' dtype for training on `device`: bfloat16 on CUDA, else float32."""
+    return "bfloat16" if str(device).startswith("cuda") else "float32"
+
+
 def write_random_pretrained(folder: str | Path, transformer: dict | None = None, vae: dict | None = None,
                             seed: int = 0) -> Path:
     """A diffusers folder (transformer/, vae/) with randomly initialised weights — for tests
