@@ -15,7 +15,8 @@ def export_mesh(
     out: Path = typer.Option(..., "--out", help="Folder for the <frame>.ply meshes."),
     stage: str = typer.Option("track", help="Whose result to export: track | deform (track + cloth displacements)."),
     frames: str = typer.Option(None, help="Frames, e.g. 0:300:10 or 3,7,9 (default all tracked)."),
-    body_model_path: Path = typer.Option(None, help="SMPL-X model file (default: the one tracked with)."),
+    body_model_path: Path = typer.Option(None, help="SMPL-X model file (default: the one tracked with, "
+                                         "if .npz; a .pkl must be given here)."),
 ) -> None:
     """Write the posed body mesh of each frame as a binary PLY with normals and UVs (s, t),
     for Blender or comparisons against ground truth.

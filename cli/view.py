@@ -16,7 +16,11 @@ def view(
     static_html: Annotated[Path | None, typer.Option(
         help="Write one self-contained HTML file (data embedded) instead of serving.")] = None,
 ) -> None:
-    """Orbit a dynamic Gaussian avatar while it plays (served on 127.0.0.1 only).
+    """Orbit a dynamic Gaussian avatar while it plays (served on 127.0.0.1 only, to local
+    Host names: 127.0.0.1, localhost, [::1]).
+
+    PATH is only read: its sequences are converted to streams cached in
+    $AVATARDYN_CACHE/viewer/ (default ~/.cache/avatardyn/viewer/), which can be deleted.
 
     Example:  dyna view demo_out/dynamize --port 8000   (or: dyna view demo_out/dynamize --static-html avatar.html)
     """

@@ -1,20 +1,26 @@
 """`dyna view`: serve the 4D Gaussian viewer for a dynamize output (or a render-ggd export).
 
-    site = prepare_site("demo_out")            # converts ply/<method>/ to cached .dstream
-    server = make_server(site, port=8000)      # 127.0.0.1 only
+    site = prepare_site("demo_out")            # ply/<method>/ → .dstream, cached outside it
+    server = make_server(site, port=8000)      # 127.0.0.1 only, local Host names only
     server.serve_forever()
     write_static_html(site, "avatar.html")     # one self-contained file, data embedded
 
 The page is `static/index.html` with the config JSON, the bundled `static/viewer.js`
 (built from `viewer/` by `make setup`) and, for static HTML, the streams as base64.
+
+Viewing never writes into the folder shown: streams are cached under `cache_root()`,
+`$AVATARDYN_CACHE/viewer/` (default `~/.cache/avatardyn/viewer/`), one folder per viewed
+folder (a hash of its resolved path), one file per sequence and content fingerprint.
 """
 
 from __future__ import annotations
 
 import base64
+import hashlib
 import html
 import json
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -30,6 +36,9 @@ from . import stream as streams
 STATIC = Path(__file__).resolve().parent / "static"
 BUNDLE = STATIC / "viewer.js"
 HOST = "127.0.0.1"
+# Host headers the server answers: a page of another site that rebinds its DNS name to
+# 127.0.0.1 sends its own name, so refusing other names keeps it from reading the data.
+LOCAL_HOST_HEADER = re.compile(r"(127\.0\.0\.1|localhost|\[::1\])(:\d{1,5})?", re.IGNORECASE)
 LABELS = {"ours": "ours (dynamized)", "static_lbs": "static avatar + LBS"}
 ORDER = ["ours", "static_lbs"]  # shown first, then compared against; other methods follow
 DEFAULT_FPS = 30.0
@@ -74,27 +83,47 @@ def find_sequences(root: str | Path) -> dict[str, Path]:
     return dict(sorted(found.items(), key=lambda kv: (rank[kv[0]], kv[0])))
 
 
-def cached_stream(ply_dir: Path, cache: Path, fps: float) -> Path:
-    """`cache`, (re)written from `ply_dir` unless it is newer than every `.ply` there and
-    holds the same frames."""
+def cache_root() -> Path:
+    """Folder of the viewer's stream cache: `$AVATARDYN_CACHE/viewer`, else
+    `~/.cache/avatardyn/viewer`."""
+    base = os.environ.get("AVATARDYN_CACHE")
+    return (Path(base) if base else Path.home() / ".cache" / "avatardyn") / "viewer"
+
+
+def site_cache_dir(root: str | Path) -> Path:
+    """The cache folder of the streams of `root`: `cache_root()/<hash of its resolved path>`."""
+    key = hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:16]
+    return cache_root() / key
+
+
+def cached_stream(ply_dir: Path, cache_dir: Path, name: str, fps: float) -> Path:
+    """`cache_dir/<name>-<fingerprint>.dstream`, converted from `ply_dir` unless present.
+
+    The fingerprint hashes the fps and every `.ply`'s name, size and mtime, so a changed,
+    added or removed frame gives a new stream (the older ones of `name` are deleted).
+    """
     plys = streams.frame_plys(ply_dir)
-    if cache.is_file() and cache.stat().st_mtime >= max(p.stat().st_mtime for p in plys):
-        header, _ = streams.read_header(cache.read_bytes()[:1 << 16])
-        if header["frames"] == [int(p.stem) for p in plys] and header["fps"] == fps:
-            return cache
-    streams.convert(ply_dir, cache, fps)
+    fingerprint = hashlib.sha256(repr((fps, [(p.name, p.stat().st_size, p.stat().st_mtime_ns)
+                                             for p in plys])).encode()).hexdigest()[:16]
+    cache = cache_dir / f"{name}-{fingerprint}.dstream"
+    if not cache.is_file():
+        streams.convert(ply_dir, cache, fps)
+        for old in cache_dir.glob("*.dstream"):
+            if old != cache and old.stem.rsplit("-", 1)[0] == name:
+                old.unlink(missing_ok=True)
     return cache
 
 
 def prepare_site(root: str | Path, cache_dir: str | Path | None = None,
                  methods: list[str] | None = None) -> Site:
-    """Convert every sequence of `root` (or only `methods`) to a stream (cached in
-    ROOT/viewer/) and build the page config: sequences, fps, texture video, camera presets."""
+    """Convert every sequence of `root` (or only `methods`) to a stream, cached in
+    `cache_dir` (default `site_cache_dir(root)`, never inside `root`), and build the page
+    config: sequences, fps, texture video, camera presets."""
     root = Path(root)
     if not root.is_dir():
         raise DynaError("not a folder", path=root, fix="pass a dynamize output folder")
     require_bundle()
-    cache_dir = Path(cache_dir) if cache_dir is not None else root / "viewer"
+    cache_dir = Path(cache_dir) if cache_dir is not None else site_cache_dir(root)
     fps = _fps(root)
     sequences = find_sequences(root)
     if methods is not None:
@@ -103,7 +132,7 @@ def prepare_site(root: str | Path, cache_dir: str | Path | None = None,
             raise DynaError(f"no per-frame Gaussians of {unknown} (found {sorted(sequences)})",
                             path=root / "ply", fix="choose from the methods found")
         sequences = {name: sequences[name] for name in methods}
-    paths = {name: cached_stream(ply_dir, cache_dir / f"{name}.dstream", fps)
+    paths = {name: cached_stream(ply_dir, cache_dir, name, fps)
              for name, ply_dir in sequences.items()}
     video = root / "textures" / "preview.mp4"
     video = video if video.is_file() else None
@@ -203,7 +232,8 @@ def _inline_safe(text: str) -> str:
 
 
 def make_server(site: Site, port: int = 8000) -> ThreadingHTTPServer:
-    """An HTTP server on 127.0.0.1:`port` (0 picks a free port) serving the page and data."""
+    """An HTTP server on 127.0.0.1:`port` (0 picks a free port) serving the page and data
+    to requests whose Host header is local (`LOCAL_HOST_HEADER`; others get 403)."""
     page = page_html(site, embed=False).encode("utf-8")
     routes = {"/": (page, "text/html; charset=utf-8"),
               "/index.html": (page, "text/html; charset=utf-8")}
@@ -214,6 +244,9 @@ def make_server(site: Site, port: int = 8000) -> ThreadingHTTPServer:
     class Handler(BaseHTTPRequestHandler):
         def do_GET(self):  # noqa: N802 (http.server's naming)
             url = self.path.split("?", 1)[0]
+            if not LOCAL_HOST_HEADER.fullmatch(self.headers.get("Host", "")):
+                self.send_error(403, "Host must be 127.0.0.1, localhost or [::1]")
+                return
             if url in routes:
                 body, kind = routes[url]
             elif url in files:

@@ -106,8 +106,9 @@ def read_model_file(path: Path) -> dict[str, np.ndarray]:
 
 def _read_official_pickle(path: Path) -> dict[str, np.ndarray]:
     # The official SMPL-X download ships pickles. Unpickling runs code from the file, so it
-    # is done only here, for a model path the user passed explicitly (never for a file found
-    # in a dataset or capture), the same trust as running the model's own loader.
+    # is done only here, for a model path the user passed explicitly in this run (never for
+    # a path found in a dataset or capture: `registry.recorded_model_file` refuses those),
+    # the same trust as running the model's own loader.
     import pickle
 
     with open(path, "rb") as handle:

@@ -37,7 +37,7 @@ def read_easymocap(
     finally:
         fi.release()
         fe.release()
-    validate_cameras(cameras, intri)
+    validate_cameras(cameras, intri, extrinsics_path=extri)
     return cameras
 
 

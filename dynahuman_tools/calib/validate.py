@@ -37,9 +37,11 @@ def array_of_shape(value, shape: tuple[int, ...], *, key: str, path, camera: str
 
 
 def validate_cameras(
-    cameras: dict[str, Camera], path: str | Path, max_spread_m: float = MAX_CAMERA_SPREAD_M
+    cameras: dict[str, Camera], path: str | Path, max_spread_m: float = MAX_CAMERA_SPREAD_M,
+    *, extrinsics_path: str | Path | None = None,
 ) -> None:
-    """Raise CalibrationError for the first implausible camera in `cameras` read from `path`.
+    """Raise CalibrationError for the first implausible camera in `cameras` read from `path`
+    (R and t from `extrinsics_path` when the format keeps them in a second file).
 
     Checks, per camera: dict key equals `camera.name`; all values finite; R orthonormal
     (`R Rᵀ ≈ I`) with det +1 (tolerance 1e-6); fx, fy > 0; width, height > 0; principal
@@ -51,12 +53,13 @@ def validate_cameras(
         raise CalibrationError(
             "no cameras found", path=path, fix="check that this is the calibration file of the capture"
         )
+    extrinsics_path = path if extrinsics_path is None else extrinsics_path
     for key, cam in cameras.items():
-        _validate_camera(key, cam, path)
-    _validate_scale(cameras, path, max_spread_m)
+        _validate_camera(key, cam, path, extrinsics_path)
+    _validate_scale(cameras, extrinsics_path, max_spread_m)
 
 
-def _validate_camera(key: str, cam: Camera, path) -> None:
+def _validate_camera(key: str, cam: Camera, path, extrinsics_path) -> None:
     name = cam.name
     if key != name:
         raise CalibrationError(
@@ -68,7 +71,8 @@ def _validate_camera(key: str, cam: Camera, path) -> None:
         if not np.all(np.isfinite(value)):
             raise CalibrationError(
                 f"{field} has non-finite values: {np.array2string(value.reshape(-1), precision=4)}",
-                path=path, camera=name, fix=f"re-export the calibration; {field} must be finite",
+                path=extrinsics_path if field in ("R", "t") else path, camera=name,
+                fix=f"re-export the calibration; {field} must be finite",
             )
     R = cam.R
     ortho_err = float(np.abs(R @ R.T - np.eye(3)).max())
@@ -76,13 +80,14 @@ def _validate_camera(key: str, cam: Camera, path) -> None:
         raise CalibrationError(
             f"R is not orthonormal (max |R Rᵀ - I| = {ortho_err:.3g}): "
             f"{np.array2string(R.reshape(-1), precision=6)}",
-            path=path, camera=name,
+            path=extrinsics_path, camera=name,
             fix="store a rotation matrix (or axis-angle), not a scaled or sheared matrix",
         )
     det = float(np.linalg.det(R))
     if abs(det - 1.0) > ROTATION_TOL:
         raise CalibrationError(
-            f"R has determinant {det:.6g} (a reflection, not a rotation)", path=path, camera=name,
+            f"R has determinant {det:.6g} (a reflection, not a rotation)", path=extrinsics_path,
+            camera=name,
             fix="the file may use a left-handed or flipped-axis convention; convert to OpenCV "
             "(x right, y down, z forward)",
         )

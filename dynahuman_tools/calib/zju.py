@@ -1,5 +1,7 @@
 """ZJU-MoCap `annots.npy`: a pickled dict of cameras and per-frame image lists.
 
+Read with `safe_pickle.load_npy`, which rebuilds only dicts, lists, strings and arrays.
+
 Layout: `cams: {K: [C,3,3], D: [C,5,1], R: [C,3,3], T: [C,3,1]}` with R, T world→camera
 and T in MILLIMETRES (converted to meters here), OpenCV distortion; `ims: [{ims:
 ["Camera_B1/000000.jpg", ...]}, ...]`, one entry per frame, the i-th path belonging to
@@ -18,6 +20,7 @@ from dynahuman_tools.calib._files import ImageSizes, atomic_paths, image_size
 from dynahuman_tools.calib.validate import array_of_shape, check_representable, validate_cameras
 from dynahuman_tools.camera import Camera
 from dynahuman_tools.errors import CalibrationError
+from dynahuman_tools.safe_pickle import load_npy
 
 MM_PER_M = 1000.0
 
@@ -54,16 +57,16 @@ def _camera(cams: dict, i: int, name: str, size: tuple[int, int], path: Path) ->
 def _load(path: Path) -> dict:
     if not path.is_file():
         raise CalibrationError("file not found", path=path, fix="check the path to annots.npy")
-    try:
-        # annots.npy is a pickled dict by design of ZJU-MoCap; unpickling is allowed only
-        # for this file, which the user chose to ingest.
-        data = np.load(path, allow_pickle=True)
-        annots = data.item() if isinstance(data, np.ndarray) and data.dtype == object else data
-    except (ValueError, OSError, EOFError) as e:
-        raise CalibrationError(f"not a readable annots.npy ({e})", path=path,
-                               fix="use the annots.npy shipped with the ZJU-MoCap sequence") from None
+    # annots.npy is a pickled dict by design of ZJU-MoCap: the restricted unpickler
+    # rebuilds its dicts, lists and arrays and refuses any global that could run code.
+    data = load_npy(path)
+    annots = data.item() if data.dtype == object and data.shape == () else data
     if not isinstance(annots, dict) or "cams" not in annots or "ims" not in annots:
         raise CalibrationError("expected a dict with keys 'cams' and 'ims'", path=path,
+                               fix="use the annots.npy shipped with the ZJU-MoCap sequence")
+    if not isinstance(annots["cams"], dict) or not isinstance(annots["ims"], list | tuple):
+        raise CalibrationError(f"'cams' is a {type(annots['cams']).__name__} and 'ims' a "
+                               f"{type(annots['ims']).__name__}, expected a dict and a list", path=path,
                                fix="use the annots.npy shipped with the ZJU-MoCap sequence")
     missing = [k for k in ("K", "D", "R", "T") if k not in annots["cams"]]
     if missing:
@@ -73,15 +76,28 @@ def _load(path: Path) -> dict:
 
 
 def _frame_lists(annots: dict, path: Path) -> list[list[str]]:
+    if not all(isinstance(entry, dict) and "ims" in entry for entry in annots["ims"]):
+        raise CalibrationError("an entry of 'ims' is not a dict with key 'ims'", path=path,
+                               fix="each frame of 'ims' needs {'ims': [one image path per camera]}")
     frames = [[str(p) for p in entry["ims"]] for entry in annots["ims"]]
     if not frames or not frames[0]:
         raise CalibrationError("'ims' lists no images", path=path,
                                fix="the camera names come from the image paths of frame 0")
-    n_cams = len(annots["cams"]["K"])
+    counts = {key: _count(annots["cams"][key]) for key in ("K", "D", "R", "T")}
+    if len(set(counts.values())) != 1:
+        raise CalibrationError(f"'cams' has differing numbers of cameras {counts}", path=path,
+                               fix="cams K, D, R and T need one entry per camera")
+    n_cams = counts["K"]
     if len(frames[0]) != n_cams:
         raise CalibrationError(f"frame 0 lists {len(frames[0])} images for {n_cams} cameras",
                                path=path, fix="ims[0]['ims'] needs one image per camera")
     return frames
+
+
+def _count(value) -> int:
+    """Entries of a per-camera list or array (0 for anything else)."""
+    listed = isinstance(value, list | tuple) or (isinstance(value, np.ndarray) and value.ndim > 0)
+    return len(value) if listed else 0
 
 
 def _camera_name(image_path: str) -> str:

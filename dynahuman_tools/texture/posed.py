@@ -138,7 +138,7 @@ def load_body_sequence(dataset: Dataset, source: str = "auto",
 
     track_path = dataset.root / BODY_FILE
     track = read_track_result(track_path)
-    body = load_body_model(track.body_model, track.body_model_path or None)
+    body = load_body_model(track.body_model, recorded_path=track.body_model_path, recorded_in=track_path)
     seq = BodySequence("track", track_path, body, np.asarray(track.frames), track.shape,
                        track.pose, track.transl)
     if source == "deform":

@@ -47,8 +47,8 @@ def export_meshes(dataset: Dataset, out: str | Path, *, stage: str = "track",
                   frames: list[int] | None = None, body_model_path: str | Path | None = None) -> list[Path]:
     """Write `out/<frame:06d>.ply` for `frames` (default: all tracked) of `stage`'s result.
 
-    SMPL-X results need the model file: the one recorded in `track/body.npz` is used
-    unless `body_model_path` is given.
+    SMPL-X results need the model file: `body_model_path` (given by the user), else the
+    `.npz` one recorded in `track/body.npz` (a recorded `.pkl` is refused: it could run code).
     """
     if stage == "deform":
         from dynahuman_tools.deform import export_deform_meshes
@@ -57,8 +57,8 @@ def export_meshes(dataset: Dataset, out: str | Path, *, stage: str = "track",
     if stage != "track":
         raise StageError(f"unknown stage {stage!r} for mesh export", fix="use --stage track or deform")
     result = read_track_result(dataset.root / BODY_FILE)
-    path = body_model_path or result.body_model_path or None
-    body = load_body_model(result.body_model, path)
+    body = load_body_model(result.body_model, body_model_path or None,
+                           recorded_path=result.body_model_path, recorded_in=dataset.root / BODY_FILE)
     if body.topology_id != result.topology_id:
         raise StageError(
             f"the body model's topology {body.topology_id} differs from the tracked one "

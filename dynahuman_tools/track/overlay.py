@@ -23,7 +23,8 @@ def write_track_overlays(
 ) -> list[Path]:
     """Overlay JPEGs of the tracked body for `frames` (default all tracked) × `cameras`."""
     result = read_track_result(dataset.root / BODY_FILE)
-    body = load_body_model(result.body_model, body_model_path or result.body_model_path or None)
+    body = load_body_model(result.body_model, body_model_path or None,
+                           recorded_path=result.body_model_path, recorded_in=dataset.root / BODY_FILE)
     tracked = [int(f) for f in result.frames]
     chosen = tracked if frames is None else [f for f in frames if f in set(tracked)]
     if not chosen:
