@@ -48,15 +48,17 @@ def ingest(
     executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = "local",
     address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a different dataset in DATASET.")] = False,
+    follow_symlinks: Annotated[bool, typer.Option(
+        "--follow-symlinks", help="Read files the capture links to outside its folder (refused otherwise).")] = False,
 ) -> None:
     """Check a capture completely, then write images, masks and cameras into a dataset.
 
-    Nothing is written if any check fails (cameras, frames, sizes, files, masks).
-    Re-running the same command resumes: finished frames are kept.
+    Nothing is written if any check fails (cameras, frames, sizes, files, masks, links).
+    DATASET must lie outside SRC. Re-running the same command resumes: finished frames are kept.
 
     Example:  dyna ingest captures/seq01 data/seq01 --format easymocap --frames 0:300:2 --resize 1024 --workers 2
     """
-    from dynahuman_tools.ingest import empty_masks
+    from dynahuman_tools.ingest import empty_masks, full_masks
     from dynahuman_tools.ingest import ingest as run
 
     with cli_executor(executor, address, workers) as units_on:
@@ -66,7 +68,7 @@ def ingest(
             allow_missing=allow_missing, resize=resize, undistort=undistort, jpeg_quality=jpeg_quality,
             image_format=image_format, masks=masks, background_dir=background, chroma_key=chroma_key,
             mask_threshold=mask_threshold, subject=subject, fps=fps, up_axis=up_axis,
-            workers=workers, executor=units_on, overwrite=overwrite,
+            workers=workers, executor=units_on, overwrite=overwrite, follow_symlinks=follow_symlinks,
         )
     console = Console()
     console.print(
@@ -75,6 +77,12 @@ def ingest(
     )
     for cam, frames_empty in empty_masks(ds).items():
         console.print(f"[yellow]warning:[/] camera '{cam}': empty mask in frames {frames_empty}")
+    for cam, frames_full in full_masks(ds).items():
+        console.print(f"[yellow]warning:[/] camera '{cam}': mask covers the whole image in frames {frames_full}")
+    links = ds.source.get("symlinks")
+    if links:
+        console.print(f"[yellow]note:[/] {links['files']} file(s) read through symlinks, "
+                      f"{links['outside']} of them outside {src}")
 
 
 def register(app: typer.Typer) -> None:

@@ -2,12 +2,13 @@
 
 Each check collects every problem of its kind (all cameras, all frames) and raises one
 `IngestError` listing them, so a user fixes a capture in one round instead of one file
-per run. All checks read headers and file tails only, except the mask check, which
-decodes the (small) mask files to find cameras whose masks are all empty.
+per run. All checks read headers, file tails and link targets only, except the mask
+check, which decodes the (small) mask files to find cameras whose masks are all empty.
 """
 
 from __future__ import annotations
 
+import os
 from collections import Counter
 from pathlib import Path
 
@@ -38,6 +39,65 @@ def _ranges(frames: list[int]) -> str:
         out.append(str(frames[i]) if i == j else f"{frames[i]}-{frames[j]}")
         i = j + 1
     return ", ".join(out)
+
+
+def check_apart(src: str | Path, output: str | Path) -> None:
+    """The dataset folder must lie neither inside the capture nor around it.
+
+    A dataset inside its capture becomes part of it (a folder in `images/` or in a
+    `folders` capture looks like a camera), so every later ingest of the capture fails;
+    a capture inside the dataset folder is deleted when the dataset is replaced.
+    """
+    capture, dataset = Path(src).resolve(), Path(output).resolve()
+    if dataset.is_relative_to(capture):
+        raise IngestError(
+            f"the dataset folder {dataset} is inside the capture {capture}: its files would "
+            "become part of the capture and break every later ingest of it",
+            fix="write the dataset to a folder outside the capture, e.g. next to it",
+        )
+    if capture.is_relative_to(dataset):
+        raise IngestError(
+            f"the capture {capture} is inside the dataset folder {dataset}: replacing the "
+            "dataset (--overwrite) would delete it",
+            fix="move the capture out of that folder, or write the dataset to another folder",
+        )
+
+
+def files_read(capture: Capture, cameras: list[str], frames: list[int], *, masks: bool) -> list[Path]:
+    """Every file of the capture ingest reads for `cameras` × `frames`: images or videos, the
+    mask files when `masks` (missing ones are `check_mask_files`' to report), and the
+    calibration when it lies in the capture folder."""
+    files = {capture.media[c][i].path for c in cameras for i in frames}
+    if masks:
+        files |= {capture.masks[c][i] for c in cameras if c in capture.masks
+                  for i in frames if i in capture.masks[c]}
+    if Path(os.path.abspath(capture.calibration)).is_relative_to(os.path.abspath(capture.root)):
+        files.add(capture.calibration)
+    return sorted(files)
+
+
+def check_symlinks(capture: Capture, files: list[Path], *, follow: bool) -> dict[str, int]:
+    """Count the `files` reached through a symlink; refuse those outside the capture unless `follow`.
+
+    Returns `{"files": linked, "outside": outside}` for the dataset's source record (empty
+    when no file is linked): a dataset then tells where its pixels really came from. A file
+    is outside when its real location is not under the capture folder's real location,
+    whether a symlink or a `..` in a path the capture lists leads there.
+    """
+    root, real_root = capture.root, capture.root.resolve()
+    linked, outside = 0, []
+    for path in files:
+        real = path.resolve()
+        linked += real != Path(os.path.normpath(real_root / os.path.relpath(path, root)))
+        if not real.is_relative_to(real_root):
+            outside.append(f"{path} → {real}")
+    if outside and not follow:
+        raise IngestError(
+            f"{len(outside)} file(s) the capture uses lie outside it — " + _listing(outside),
+            path=capture.root,
+            fix="copy those files into the capture, or pass --follow-symlinks to read them where they are",
+        )
+    return {"files": linked, "outside": len(outside)} if linked or outside else {}
 
 
 def check_camera_sets(capture: Capture) -> None:

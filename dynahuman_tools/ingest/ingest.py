@@ -35,7 +35,7 @@ from dynahuman_tools.ingest.masks import (
     find_background_plate,
     read_mask_file,
 )
-from dynahuman_tools.ingest.media import image_size, read_image
+from dynahuman_tools.ingest.media import file_format, image_size, read_image
 from dynahuman_tools.ingest.video import VideoFile
 
 STAGE = "ingest"
@@ -188,8 +188,9 @@ class IngestWork:
 
     def __call__(self, unit: str) -> dict | None:
         camera, jobs = self.jobs(unit)
-        empty = [job.frame for job, rgb in zip(jobs, self._read(jobs)) if not self._write(camera, job, rgb)]
-        return {"empty_masks": empty} if empty else None
+        coverage = {job.frame: self._write(camera, job, rgb) for job, rgb in zip(jobs, self._read(jobs))}
+        info = {f"{kind}_masks": [f for f, c in coverage.items() if c == kind] for kind in ("empty", "full")}
+        return {key: frames for key, frames in info.items() if frames} or None
 
     def jobs(self, unit: str) -> tuple[str, list[FrameJob]]:
         """The camera and frames of `unit` (`cam/000012` or `cam/000000-000099`)."""
@@ -214,10 +215,14 @@ class IngestWork:
                 if index in wanted:
                     yield rgb
 
-    def _write(self, camera: str, job: FrameJob, rgb: np.ndarray) -> bool:
-        """Convert and write one frame; return whether its mask has any person pixel."""
+    def _write(self, camera: str, job: FrameJob, rgb: np.ndarray) -> str | None:
+        """Convert and write one frame; return its mask's `mask_coverage`.
+
+        A full mask is judged before undistortion, whose black border would hide it.
+        """
         cj = self.cameras[camera]
         mask = self._mask(cj, job, rgb)
+        full = mask is not None and bool(mask.all())
         unchanged = True
         if cj.undistort and cj.calibrated.has_distortion:
             unchanged = False
@@ -234,16 +239,17 @@ class IngestWork:
         self.dataset.write_image(camera, job.frame, rgb, quality=self.jpeg_quality, ext=self.image_ext,
                                  encoded=self._copyable(job, unchanged))
         if mask is None:
-            return True
+            return None
         self.dataset.write_mask(camera, job.frame, mask)
-        return bool(mask.any())
+        return "full" if full else mask_coverage(mask)
 
     def _copyable(self, job: FrameJob, unchanged: bool) -> bytes | None:
-        """The source file's bytes when it can be stored as is: a JPEG kept as JPEG with no
-        resampling. Re-encoding would add a second round of JPEG error for nothing."""
-        suffix = job.source.path.suffix.lower()
-        if unchanged and not job.source.is_video and self.image_ext == ".jpg" and suffix in (".jpg", ".jpeg"):
-            return job.source.path.read_bytes()
+        """The source file's bytes when it can be stored as is: a JPEG (by its content, not
+        its name) kept as JPEG with no resampling. Re-encoding would add a second round of
+        JPEG error for nothing."""
+        source = job.source
+        if unchanged and not source.is_video and self.image_ext == ".jpg" and file_format(source.path) == "jpeg":
+            return source.path.read_bytes()
         return None
 
     def _mask(self, cj: CameraJob, job: FrameJob, rgb: np.ndarray) -> np.ndarray | None:
@@ -256,6 +262,17 @@ class IngestWork:
         if spec.method == "chroma":
             return chroma_mask(rgb, spec.key_rgb, **threshold)
         return None
+
+
+def mask_coverage(mask: np.ndarray) -> str | None:
+    """`empty` (no person pixel), `full` (every pixel is the person) or None for a [H, W] bool mask.
+
+    Both are worth a warning: the person left the view, or the mask is wrong (inverted,
+    thresholded badly, or a label map whose background is not 0).
+    """
+    if not mask.any():
+        return "empty"
+    return "full" if mask.all() else None
 
 
 def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -370,6 +387,7 @@ def ingest(
     executor=None,
     video_chunk: int = VIDEO_CHUNK,
     overwrite: bool = False,
+    follow_symlinks: bool = False,
     progress: bool = True,
 ) -> Dataset:
     """Import the capture in `src` (layout `format`) into a dataset at `dataset_root`.
@@ -387,28 +405,35 @@ def ingest(
             (needs `background_dir` with one clean plate per camera), `chroma`
             (`chroma_key` R,G,B, default green) or `none`; `mask_threshold` overrides
             the computed methods' threshold (see `MaskSpec`). A frame whose mask is empty
-            is recorded (`empty_masks`); a camera whose masks are all empty is an error.
+            or full is recorded (`empty_masks`, `full_masks`); a camera whose masks are all
+            empty is an error.
         subject, fps, up_axis: manifest values (defaults: folder name, the videos' rate or
             30, the source's up axis or the one the cameras agree on).
         workers, executor: parallel units: a local pool of `workers` processes, or an
             `Executor` (see `dynahuman_tools.run`).
         video_chunk: frames per unit for video captures.
         overwrite: replace a different dataset already in `dataset_root`.
+        follow_symlinks: read files the capture links to outside its folder (refused
+            otherwise); linked files are counted in the source record (`symlinks`).
     Returns:
         The dataset. Raises `IngestError` (or `CalibrationError`/`DatasetError`) naming
-        the file and the fix; nothing is written unless every check passes.
+        the file and the fix; nothing is written unless every check passes. The dataset
+        folder may be neither inside the capture nor around it.
     """
     from dynahuman_tools.run import run_stage
 
     _check_options(format, masks, image_format, jpeg_quality)
+    checks.check_apart(src, dataset_root)
     frame_range = parse_frame_range(frames)
     size_spec = parse_resize(resize)
     capture = discover(src, format, calib=calib)
     chosen_cams = checks.select_cameras(capture, cameras)
     chosen = _choose_frames(capture, chosen_cams, frame_range, allow_missing)
-    checks.check_media(capture, chosen_cams, chosen)
     spec = MaskSpec(("copy" if capture.masks else "none") if masks == "auto" else masks,
                     parse_color(chroma_key), mask_threshold)
+    read = checks.files_read(capture, chosen_cams, chosen, masks=spec.method == "copy")
+    links = checks.check_symlinks(capture, read, follow=follow_symlinks)
+    checks.check_media(capture, chosen_cams, chosen)
     if spec.method == "copy":
         checks.check_mask_files(capture, chosen_cams, chosen)
     plates = _plates(capture, chosen_cams, background_dir) if spec.method == "background" else {}
@@ -425,6 +450,9 @@ def ingest(
         "image_format": image_format,
         "jpeg_quality": jpeg_quality if image_format == "jpg" else None,
         "masks": spec.record(background_dir),
+        # Only when there are links: a dataset ingested before links were counted must
+        # compare equal to its re-run.
+        **({"symlinks": links} if links else {}),
     }
     # Every check has passed: from here on, files are written.
     dataset = Dataset.create(
@@ -471,9 +499,18 @@ def _slice_text(s: slice) -> str:
 
 def empty_masks(dataset: Dataset) -> dict[str, list[int]]:
     """Camera → frames whose written mask has no person pixel, from the ingest records."""
+    return _recorded_frames(dataset, "empty_masks")
+
+
+def full_masks(dataset: Dataset) -> dict[str, list[int]]:
+    """Camera → frames whose mask covers the whole image, from the ingest records."""
+    return _recorded_frames(dataset, "full_masks")
+
+
+def _recorded_frames(dataset: Dataset, key: str) -> dict[str, list[int]]:
     record = dataset.stage(STAGE) or {}
     out: dict[str, list[int]] = {}
     for unit, info in (record.get("unit_info") or {}).items():
-        if info and info.get("empty_masks"):
-            out.setdefault(unit.split("/", 1)[0], []).extend(info["empty_masks"])
+        if info and info.get(key):
+            out.setdefault(unit.split("/", 1)[0], []).extend(info[key])
     return {c: sorted(f) for c, f in sorted(out.items())}

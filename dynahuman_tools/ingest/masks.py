@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from dynahuman_tools.errors import IngestError
-from dynahuman_tools.ingest.media import IMAGE_EXTS
+from dynahuman_tools.ingest.media import IMAGE_EXTS, decode_jpeg, sniff_format
 
 MASK_METHODS = ("copy", "background", "chroma", "none")
 
@@ -42,12 +42,15 @@ def read_mask_file(path: str | Path) -> np.ndarray:
     """A mask image → [H, W] bool; any non-zero value in any channel is the person.
 
     Accepts 0/255 masks, 0/1 label masks (ZJU-MoCap), multi-label part masks and RGB(A)
-    mattes alike.
+    mattes alike. A JPEG mask is decoded strictly (`decode_jpeg`): the grey band libjpeg
+    puts in a damaged file would read as person pixels.
     """
     path = Path(path)
     data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
     if data is None:
         raise IngestError("mask file not found", path=path, fix="check the mask folder of the capture")
+    if sniff_format(data[:8].tobytes()) == "jpeg":
+        return decode_jpeg(data, path).max(axis=2) > 0
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise IngestError(

@@ -3,7 +3,10 @@
 Every reader returns an [H, W, 3] uint8 RGB array in sRGB. Linear sources (EXR, RAW) are
 encoded with the sRGB transfer function (IEC 61966-2-1), not a plain gamma, so a texel
 that was 0.5 linear lands where every sRGB viewer expects it. A file that cannot be
-decoded raises `IngestError` naming the file and what to do about it.
+decoded raises `IngestError` naming the file and what to do about it. JPEG, PNG, BMP and
+TIFF files are decoded by what their first bytes say they are, not by their extension (a
+PNG saved as `.jpg` is read as the PNG it is), and a JPEG whose data libjpeg has to patch
+up (a cut file, damaged scan data) is an error, not an image with a grey band.
 
 `image_size` and `check_complete` only touch headers and file tails: ingest runs them on
 every file before it writes anything, so they must stay cheap.
@@ -36,6 +39,15 @@ RAW_LINEAR_PARAMS = {
 }
 
 _FIX_REEXPORT = "re-export or re-copy the file from the capture (it is truncated or corrupt)"
+
+# Magic numbers of the formats `read_standard` decodes; the first 8 bytes tell them apart.
+_MAGIC = (
+    (b"\xff\xd8\xff", "jpeg"),
+    (b"\x89PNG\r\n\x1a\n", "png"),
+    (b"BM", "bmp"),
+    (b"II*\x00", "tiff"),
+    (b"MM\x00*", "tiff"),
+)
 
 
 def linear_to_srgb(x: np.ndarray) -> np.ndarray:
@@ -87,6 +99,34 @@ def read_image(path: str | Path, *, raw_white_balance: tuple[float, ...] | None 
     )
 
 
+def sniff_format(head: bytes) -> str | None:
+    """`jpeg`, `png`, `bmp` or `tiff` from a file's first 8 bytes; None for anything else."""
+    return next((name for magic, name in _MAGIC if head.startswith(magic)), None)
+
+
+def file_format(path: str | Path) -> str | None:
+    """`sniff_format` of the file at `path` (reads 8 bytes)."""
+    with open(path, "rb") as f:
+        return sniff_format(f.read(8))
+
+
+def decode_jpeg(data: bytes | np.ndarray, path: str | Path) -> np.ndarray:
+    """A JPEG stream → [H, W, 3] uint8 RGB (gray and CMYK converted, EXIF orientation ignored).
+
+    libjpeg patches damaged data and only prints a warning (a file cut short and ended
+    with an end marker decodes with its missing part flat grey, and OpenCV and Pillow
+    return that image); simplejpeg's strict mode turns every such warning into an error.
+    """
+    # Imported here like OpenEXR and rawpy: importing `dynahuman_tools.ingest` (for its
+    # video helpers) must not need every decoder.
+    import simplejpeg
+
+    try:
+        return simplejpeg.decode_jpeg(data, colorspace="RGB", strict=True)
+    except ValueError as e:
+        raise IngestError(f"damaged JPEG data (libjpeg: {e})", path=path, fix=_FIX_REEXPORT) from e
+
+
 def read_standard(path: str | Path) -> np.ndarray:
     """JPEG/PNG/BMP/TIFF → [H, W, 3] uint8 RGB; 16-bit is scaled, gray is expanded, alpha dropped.
 
@@ -97,14 +137,11 @@ def read_standard(path: str | Path) -> np.ndarray:
     data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
     if data is None:
         raise IngestError("image file not found", path=path, fix="check the capture folder")
-    # JPEG is 8-bit: decode straight to RGB (the BGR→RGB copy costs as much as the decode).
-    jpeg = path.suffix.lower() in (".jpg", ".jpeg")
-    flags = cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION if jpeg else cv2.IMREAD_UNCHANGED
-    img = cv2.imdecode(data, flags) if data.size else None
+    if sniff_format(data[:8].tobytes()) == "jpeg":
+        return decode_jpeg(data, path)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise IngestError("cannot decode the image", path=path, fix=_FIX_REEXPORT)
-    if jpeg:
-        return img
     if img.dtype == np.uint16:
         img = np.round(img.astype(np.float32) * (255.0 / 65535.0)).astype(np.uint8)
     elif img.dtype != np.uint8:
@@ -213,21 +250,21 @@ def _raw_size(path: Path) -> tuple[int, int]:
 def check_complete(path: str | Path) -> None:
     """Raise `IngestError` if a JPEG or PNG file visibly ends early (a cut copy/download).
 
-    Looks only at the file's last bytes (JPEG end-of-image marker, PNG IEND chunk), so it
-    can run on every frame before ingest writes anything; damage inside a file is caught
-    when the frame is decoded.
+    Looks only at the file's first and last bytes (the format, then the JPEG end-of-image
+    marker or the PNG IEND chunk), so it can run on every frame before ingest writes
+    anything; damage inside a file is caught when the frame is decoded.
     """
     path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in (".jpg", ".jpeg", ".png"):
-        return
     size = path.stat().st_size
     with open(path, "rb") as f:
+        kind = sniff_format(f.read(8))
         f.seek(max(0, size - 12))
         tail = f.read()
     # JPEG writers may pad after EOI; PNG ends with the 12-byte IEND chunk.
-    ok = b"\xff\xd9" in tail if ext in (".jpg", ".jpeg") else tail[-8:-4] == b"IEND"
-    if not ok:
-        raise IngestError(
-            f"the file is truncated ({size} bytes, no end marker)", path=path, fix=_FIX_REEXPORT
-        )
+    if kind == "jpeg" and b"\xff\xd9" not in tail:
+        end = "no JPEG end marker"
+    elif kind == "png" and tail[-8:-4] != b"IEND":
+        end = "no PNG IEND chunk"
+    else:
+        return
+    raise IngestError(f"the file is truncated ({size} bytes, {end})", path=path, fix=_FIX_REEXPORT)
