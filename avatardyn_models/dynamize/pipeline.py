@@ -361,6 +361,7 @@ def _render_methods(methods, posed, cams: dict, out: Path, fps: float, config: D
             bar.update(task, description=method)
             for k, frame in enumerate(posed.frames):
                 gaussians = builders[method](k)
+                check_finite_gaussians(gaussians, method, frame, out / "ply" / method / f"{frame:06d}.ply")
                 if config.ply and method in ("ours", "static_lbs"):
                     write_ply(gaussians, out / "ply" / method / f"{frame:06d}.ply")
                 for name, cam in cams.items():
@@ -372,6 +373,23 @@ def _render_methods(methods, posed, cams: dict, out: Path, fps: float, config: D
         write_video(out / "renders" / method / f"{name}.mp4", _even(np.stack(images)), fps=max(1, round(fps)))
     first = next(iter(cams))
     return order, {m: np.stack(movies[(m, first)]) for m in order}
+
+
+def check_finite_gaussians(gaussians: Gaussians, method: str, frame: int, path: Path) -> None:
+    """DynaError, before anything of the frame is written, when a Gaussian of it has a
+    non-finite parameter: its .ply would hold NaN and its renders be black, yet look written."""
+    n = len(gaussians)
+    if n == 0:
+        return
+    bad = {name: (~torch.isfinite(getattr(gaussians, name))).reshape(n, -1).any(1)
+           for name in ("means", "quats", "scales", "opacities", "colors")}
+    rows = torch.stack(list(bad.values())).any(0)
+    if rows.any():
+        names = ", ".join(name for name, b in bad.items() if b.any())
+        raise DynaError(f"method '{method}', frame {frame}: {int(rows.sum())} of {n} Gaussians have "
+                        f"non-finite {names}; refusing to write them", path=path,
+                        fix="check the motion and the --ggd / --dtg runs (NaN in their weights or "
+                        "inputs); the frames before it stay written")
 
 
 def render_image(gaussians: Gaussians, camera, backend: str = "auto") -> np.ndarray:

@@ -13,26 +13,28 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from plyfile import PlyData, PlyElement
+from plyfile import PlyData, PlyElement, PlyParseError
 
 from dynahuman_tools.errors import DynaError
 from dynahuman_tools.io import atomic_path
+from dynahuman_tools.ply_header import check_ply_size
 
 from .container import SH_C0, Gaussians
 
 _GEOMETRY = ["x", "y", "z"] + [f"f_dc_{i}" for i in range(3)] + ["opacity"] + [
     f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)]
+_PLY_FIX = "pass a 3DGS .ply (binary_little_endian, vertex element)"
 _OPACITY_EPS = 1e-6  # opacities are clamped to [eps, 1 − eps] so the logit stays finite
 
 
 def read_ply(path: str | Path, device: torch.device | str = "cpu") -> Gaussians:
     """Read an INRIA-layout Gaussian `.ply` (binary or ASCII) into activated `Gaussians`."""
     path = Path(path)
+    check_ply_size(path, _PLY_FIX)
     try:
         ply = PlyData.read(str(path))
-    except (OSError, ValueError, IndexError) as err:
-        raise DynaError(f"cannot read as PLY ({err})", path=path,
-                        fix="pass a 3DGS .ply (binary_little_endian, vertex element)") from err
+    except (OSError, ValueError, IndexError, PlyParseError) as err:
+        raise DynaError(f"cannot read as PLY ({err})", path=path, fix=_PLY_FIX) from err
     if "vertex" not in ply:
         raise DynaError("no 'vertex' element", path=path, fix="pass a 3DGS Gaussian .ply")
     vertex = ply["vertex"].data

@@ -9,6 +9,7 @@ from plyfile import PlyData, PlyElement
 
 from dynahuman_tools.errors import DynaError
 from dynahuman_tools.io import atomic_path
+from dynahuman_tools.ply_header import check_ply_size
 from dynahuman_tools.recon.surface import PointCloud
 
 _FIELDS = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("nx", "f4"), ("ny", "f4"), ("nz", "f4"),
@@ -29,10 +30,12 @@ def write_point_cloud(path: str | Path, cloud: PointCloud) -> None:
 
 def read_point_cloud(path: str | Path) -> PointCloud:
     """Read a PLY written by `write_point_cloud` (normals/colours default when absent)."""
+    fix = "re-run `dyna reconstruct`"
+    check_ply_size(path, fix)
     try:
         v = PlyData.read(str(path))["vertex"].data
     except Exception as e:
-        raise DynaError(f"cannot read point cloud ({e})", path=path, fix="re-run `dyna reconstruct`") from e
+        raise DynaError(f"cannot read point cloud ({e})", path=path, fix=fix) from e
     names = v.dtype.names
     points = np.stack([v[n] for n in "xyz"], axis=1).astype(np.float32)
     normals = (np.stack([v[n] for n in ("nx", "ny", "nz")], axis=1).astype(np.float32)

@@ -20,13 +20,17 @@ import numpy as np
 
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
-from dynahuman_tools.io import write_npz
+from dynahuman_tools.io import read_npz, write_npz
 from dynahuman_tools.recon.ply import read_point_cloud
 from dynahuman_tools.track.config import TrackConfig
 
 MARKERS_FILE = "markers/markers3d.npz"
 BODY_FILE = "track/body.npz"
 _MARKERS_FIX = "run `dyna markers DATASET` first (see `dyna markers --help`)"
+# Both stages rewrite these files on every run (from their finished units), so a re-run
+# repairs a damaged one.
+_MARKERS_REDO = "re-run `dyna markers DATASET` (it rewrites markers/markers3d.npz)"
+_TRACK_REDO = "re-run `dyna track DATASET` (it rewrites track/body.npz)"
 
 
 @dataclass
@@ -58,13 +62,13 @@ def read_markers(path: Path, frames: list[int], names: list[str], config: TrackC
     """
     if not path.is_file():
         raise StageError("markers file not found", path=path, fix=_MARKERS_FIX)
-    with np.load(path, allow_pickle=False) as z:
-        missing = {"frames", "markers", "names"} - set(z.files)
-        if missing:
-            raise StageError(f"missing arrays {sorted(missing)} (has {z.files})", path=path, fix=_MARKERS_FIX)
-        file_frames = z["frames"].astype(np.int64)
-        data = z["markers"].astype(np.float64)
-        file_names = [str(n) for n in z["names"]]
+    z = read_npz(path, fix=_MARKERS_REDO, error=StageError)
+    missing = {"frames", "markers", "names"} - set(z)
+    if missing:
+        raise StageError(f"missing arrays {sorted(missing)} (has {sorted(z)})", path=path, fix=_MARKERS_FIX)
+    file_frames = z["frames"].astype(np.int64)
+    data = z["markers"].astype(np.float64)
+    file_names = [str(n) for n in z["names"]]
     if data.ndim != 3 or data.shape[2] != 4 or data.shape[:2] != (len(file_frames), len(file_names)):
         raise StageError(
             f"markers has shape {data.shape}, expected [frames={len(file_frames)}, "
@@ -175,16 +179,14 @@ def write_track_result(path: Path, result: TrackResult) -> None:
 
 
 def read_track_result(path: str | Path) -> TrackResult:
-    """Read `track/body.npz`; StageError naming the file if it is missing or incomplete."""
+    """Read `track/body.npz`; StageError naming the file if it is missing, incomplete or damaged."""
     path = Path(path)
     if not path.is_file():
         raise StageError("no tracking result", path=path, fix="run `dyna track DATASET` first")
-    with np.load(path, allow_pickle=False) as z:
-        required = {"body_model", "body_config", "topology_id", "shape", "frames", "pose", "transl"}
-        if required - set(z.files):
-            raise StageError(f"missing arrays {sorted(required - set(z.files))}", path=path,
-                             fix="re-run `dyna track DATASET`")
-        arrays = {k: z[k] for k in z.files}
+    arrays = read_npz(path, fix=_TRACK_REDO, error=StageError)
+    required = {"body_model", "body_config", "topology_id", "shape", "frames", "pose", "transl"}
+    if required - set(arrays):
+        raise StageError(f"missing arrays {sorted(required - set(arrays))}", path=path, fix=_TRACK_REDO)
     text = {k: str(arrays.pop(k)) for k in ("body_model", "body_config", "topology_id", "layout",
                                             "body_model_path") if k in arrays}
     return TrackResult(
@@ -208,5 +210,4 @@ def read_motion(path: Path, fix: str) -> dict[str, np.ndarray]:
     """Arrays of an intermediate step file; StageError with `fix` when it is missing."""
     if not path.is_file():
         raise StageError("intermediate tracking result missing", path=path, fix=fix)
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    return read_npz(path, fix=fix, error=StageError)
