@@ -191,3 +191,16 @@ def test_dynamize_refuses_to_write_non_finite_gaussians(tmp_path):
     assert str(tmp_path / "ply" / "ours" / "000000.ply") in message
     assert sorted(p.name for p in (tmp_path / "ply" / "static_lbs").iterdir()) == ["000000.ply", "000001.ply"]
     assert not (tmp_path / "ply" / "ours").exists() and not (tmp_path / "renders" / "ours").exists()
+
+
+def test_write_ply_refuses_non_finite_gaussians_and_writes_nothing(tmp_path):
+    """`render-ggd` and every other writer go through write_ply: NaN never reaches a file."""
+    n = 5
+    g = Gaussians(means=torch.zeros(n, 3), quats=torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+                  scales=torch.full((n, 3), 0.01), opacities=torch.full((n,), 0.5),
+                  colors=torch.full((n, 3), 0.5))
+    write_ply(g, tmp_path / "ok.ply")
+    g.scales[2, 1] = float("inf")
+    with pytest.raises(DynaError, match="1 of 5 Gaussians have non-finite scales"):
+        write_ply(g, tmp_path / "bad.ply")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.ply"]

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from avatardyn_models.gaussians import Gaussians, read_ply, render, write_ply
+from avatardyn_models.gaussians.ply import nonfinite_summary
 from avatardyn_models.ggd.model import GGDecoder, read_config
 from avatardyn_models.ggd.render_ggd import resolve_checkpoint
 from avatardyn_models.ggd.texel_gaussians import TexelGaussians
@@ -378,16 +379,9 @@ def _render_methods(methods, posed, cams: dict, out: Path, fps: float, config: D
 def check_finite_gaussians(gaussians: Gaussians, method: str, frame: int, path: Path) -> None:
     """DynaError, before anything of the frame is written, when a Gaussian of it has a
     non-finite parameter: its .ply would hold NaN and its renders be black, yet look written."""
-    n = len(gaussians)
-    if n == 0:
-        return
-    bad = {name: (~torch.isfinite(getattr(gaussians, name))).reshape(n, -1).any(1)
-           for name in ("means", "quats", "scales", "opacities", "colors")}
-    rows = torch.stack(list(bad.values())).any(0)
-    if rows.any():
-        names = ", ".join(name for name, b in bad.items() if b.any())
-        raise DynaError(f"method '{method}', frame {frame}: {int(rows.sum())} of {n} Gaussians have "
-                        f"non-finite {names}; refusing to write them", path=path,
+    problem = nonfinite_summary(gaussians)
+    if problem is not None:
+        raise DynaError(f"method '{method}', frame {frame}: {problem}; refusing to write them", path=path,
                         fix="check the motion and the --ggd / --dtg runs (NaN in their weights or "
                         "inputs); the frames before it stay written")
 

@@ -76,12 +76,31 @@ def _sh_from_rest(f_dc: np.ndarray, f_rest: np.ndarray, path: Path) -> np.ndarra
     return np.concatenate([f_dc[:, None, :], rest], 1)
 
 
+def nonfinite_summary(gaussians: Gaussians) -> str | None:
+    """"k of N Gaussians have non-finite means, scales" when any parameter is NaN or inf,
+    else None: such a `.ply` would load as a valid file and render black."""
+    n = len(gaussians)
+    if n == 0:
+        return None
+    bad = {name: (~torch.isfinite(getattr(gaussians, name))).reshape(n, -1).any(1)
+           for name in ("means", "quats", "scales", "opacities", "colors")}
+    rows = torch.stack(list(bad.values())).any(0)
+    if not rows.any():
+        return None
+    names = ", ".join(name for name, b in bad.items() if b.any())
+    return f"{int(rows.sum())} of {n} Gaussians have non-finite {names}"
+
+
 def write_ply(gaussians: Gaussians, path: str | Path) -> None:
     """Write `gaussians` as a binary little-endian INRIA-layout `.ply`, atomically.
 
     RGB colours become `f_dc = (rgb − 0.5) / SH_C0` without `f_rest`; SH colours write
     their coefficients. Normals are written as zeros (viewers expect the properties).
     """
+    problem = nonfinite_summary(gaussians)
+    if problem is not None:
+        raise DynaError(f"{problem}; refusing to write them", path=path,
+                        fix="check the inputs and the decoder's weights for NaN or inf")
     g = gaussians.detach().to("cpu", torch.float32)
     n = len(g)
     if g.sh_degree is None:
