@@ -340,6 +340,8 @@ def test_evaluate_perfect_and_known_noise(reference, methods, lpips_file, detect
     assert (
         noisy["ssim"] < 0.99 and noisy["lpips"] > 0 and noisy["fid"] > 1e-6 and noisy["fvd"] > 1e-6
     )
+    assert perfect["swd"] == 0.0 and perfect["st_swd"] == 0.0
+    assert noisy["swd"] > 1.0 and noisy["st_swd"] > 1.0
     assert perfect["dynamics energy"] is None and noisy["dynamics energy"] == 0.0123
     assert ("reconstruction", 12, 12) in calls and ("generative", 12, 12) in calls
 
@@ -352,12 +354,21 @@ def test_evaluate_perfect_and_known_noise(reference, methods, lpips_file, detect
         "LPIPS↓",
         "FID↓",
         "FVD↓",
+        "SWD↓",
+        "ST-SWD↓",
         "dynamics energy",
     ]
+    levels = saved["swd_levels"]["noisy"]
+    assert saved["protocol"]["swd"]["levels"] == [[64, 64], [32, 32], [16, 16]]
+    assert len(levels["swd"]) == len(levels["st_swd"]) == 3
+    assert np.mean(levels["swd"]) == pytest.approx(noisy["swd"])
     md = (tmp_path / "out" / "eval.md").read_text()
-    assert "| Method | PSNR↑ | SSIM↑ | LPIPS↓ | FID↓ | FVD↓ | dynamics energy |" in md
+    assert (
+        "| Method | PSNR↑ | SSIM↑ | LPIPS↓ | FID↓ | FVD↓ | SWD↓ | ST-SWD↓ | dynamics energy |" in md
+    )
     assert "| perfect | ∞ | 1.000 | 0.000 |" in md and f"| noisy | {noisy['psnr']:.2f} |" in md
     assert "subject crops" in md and "first common camera" in md
+    assert "mean over pyramid levels 64…16 px" in md
 
 
 def test_reconstruction_uses_a_subject_crop():
@@ -395,6 +406,8 @@ def test_frontal_camera_from_the_tracked_facing(reference, methods, tmp_path):
         "LPIPS skipped" in n for n in table.notes
     )
     assert table.rows["noisy"]["fid"] is None
+    assert table.rows["perfect"]["swd"] == 0.0 and table.rows["noisy"]["swd"] > 1.0  # no weights
+    assert table.rows["noisy"]["st_swd"] > 1.0
 
 
 def test_bad_inputs_name_the_file(reference, tmp_path):
@@ -429,6 +442,8 @@ def test_bad_inputs_name_the_file(reference, tmp_path):
         DynaError, match=r"none of the frames \[50, 51\] is in the reference \(0..11\)"
     ):
         evaluate(reference.root, {"ok": ok}, tmp_path / "o", frames=[50, 51])
+    with pytest.raises(DynaError, match=r"crop 8 px is too small for SWD.*at least 16 px"):
+        evaluate(reference.root, {"ok": ok}, tmp_path / "o", crop=8)
     assert not (tmp_path / "o" / "eval.json").exists()
 
 

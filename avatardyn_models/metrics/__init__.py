@@ -1,7 +1,9 @@
-"""Metrics: image (PSNR, SSIM, LPIPS), generative (FID, FVD), texture dynamics, `evaluate`.
+"""Metrics: image (PSNR, SSIM, LPIPS), generative (FID, FVD; SWD and ST-SWD in `swd.py`),
+texture dynamics (`dynamics.py`, `wrinkles.py`), `evaluate`.
 
 LPIPS, FID and FVD read their networks from local files the user supplies (nothing is
-downloaded); see `lpips.py` and `generative.py` for the accepted files.
+downloaded); see `lpips.py` and `generative.py` for the accepted files. SWD, ST-SWD and the
+texture metrics need no weights.
 """
 
 from .evaluate import EvalTable, evaluate

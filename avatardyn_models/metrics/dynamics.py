@@ -21,11 +21,15 @@ residual is D_t = X_t − I.
   kernel k(x,y) = (xᵀy/d + 1)³ (as in KID) between sets of raw spatio-temporal residual
   patches (2 frames × p×p texels × 3 channels, fully inside the labelled area), so
   distributions of local appearance *and* its change are compared.
+- wrinkle energy and sharpness (`wrinkles`): fold-band and high-frequency energy of the
+  residual, as ratios to the reference's; `dynamics_report` includes them.
 """
 
 from __future__ import annotations
 
 import torch
+
+from avatardyn_models.metrics.wrinkles import DEFAULT_FOLD_BAND, wrinkle_report
 
 
 def _residual(video: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
@@ -111,11 +115,14 @@ def patch_kid(video: torch.Tensor, reference: torch.Tensor, identity: torch.Tens
 
 
 def dynamics_report(video: torch.Tensor, reference: torch.Tensor, identity: torch.Tensor,
-                    regions: torch.Tensor) -> dict[str, float]:
-    """All metrics of a generated video against its reference, with the ratios."""
+                    regions: torch.Tensor, fold_band: tuple[float, float] = DEFAULT_FOLD_BAND,
+                    sharpness_cutoff: float | None = None) -> dict[str, float | list[float]]:
+    """All metrics of a generated video against its reference, with the ratios; fold_band
+    (wavelengths in texels) and sharpness_cutoff as in `wrinkles.wrinkle_report`."""
     e, e_ref = dynamics_energy(video, identity, regions), dynamics_energy(reference, identity, regions)
     f, f_ref = flicker(video, regions), flicker(reference, regions)
     return {"energy": e, "energy_gt": e_ref, "energy_ratio": e / max(e_ref, 1e-12),
             "flicker": f, "flicker_gt": f_ref, "flicker_ratio": f / max(f_ref, 1e-12),
             "region_correlation": region_correlation(video, reference, identity, regions),
-            "kid": patch_kid(video, reference, identity, regions)}
+            "kid": patch_kid(video, reference, identity, regions),
+            **wrinkle_report(video, reference, identity, regions, fold_band, sharpness_cutoff)}

@@ -15,13 +15,20 @@ Protocol (PAPER.md "Evaluation protocol", sizes configurable):
   is compared on a *subject crop*: the reference mask's bounding box grown by 10 % per side
   (at least 64 px, inside the image) at native resolution, so the black background, which
   every method gets right, does not inflate PSNR/SSIM. Per-image values are averaged.
-- Generative (FID, FVD): all frames of one frontal camera, cut to square subject-centred
-  crops (side = the largest mask box side over the frames + 10 %, centred on each frame's
-  box, black outside the image) resized to `crop`². The frontal camera is the one whose
-  direction from the subject is closest to the subject's facing direction, from the root
-  rotation in the dataset's `track/body.npz` (averaged over the frames) and the body
-  model's canonical facing; without a tracking result the first common camera is used and
-  the table says so. Metrics whose detector file is not given are skipped with a note.
+- Generative (SWD, ST-SWD, FID, FVD): all frames of one frontal camera, cut to square
+  subject-centred crops (side = the largest mask box side over the frames + 10 %, centred
+  on each frame's box, black outside the image) resized to `crop`². The frontal camera is
+  the one whose direction from the subject is closest to the subject's facing direction,
+  from the root rotation in the dataset's `track/body.npz` (averaged over the frames) and
+  the body model's canonical facing; without a tracking result the first common camera is
+  used and the table says so.
+  - SWD and ST-SWD (`swd.py`, no weights: always computed): the sliced Wasserstein distance
+    × 10³ of Laplacian-pyramid patches of the method's crops to the reference's (Karras et
+    al. 2018; levels `crop` … 16 px), per frame (SWD: appearance, detail sharpness, colour)
+    and on 3-frame space-time patches with their frame-to-frame changes (ST-SWD: wrong,
+    frozen or jittering motion), normalised by the reference's statistics; the mean over
+    levels is the column, the per-level values are in eval.json's `swd_levels`.
+  - FID and FVD need detector files; a metric whose file is not given is skipped with a note.
 
 Outputs: `out/eval.json` and `out/eval.md` (written atomically).
 """
@@ -38,7 +45,7 @@ import cv2
 import numpy as np
 import torch
 
-from avatardyn_models.metrics import generative
+from avatardyn_models.metrics import generative, swd
 from avatardyn_models.metrics.image import psnr, ssim
 from avatardyn_models.metrics.lpips import load_lpips
 from dynahuman_tools.camera import Camera
@@ -52,7 +59,10 @@ METRICS = {  # key: (label, higher is better, decimals)
     "lpips": ("LPIPS↓", False, 3),
     "fid": ("FID↓", False, 2),
     "fvd": ("FVD↓", False, 2),
+    "swd": ("SWD↓", False, 2),
+    "st_swd": ("ST-SWD↓", False, 2),
 }
+ST_SWD_FRAMES = 3
 CROP_MARGIN = 0.1
 MIN_CROP = 64
 _RENDER_FIX = "render every camera and frame of the reference (`dyna dynamize` / `dyna render-ggd`)"
@@ -70,6 +80,7 @@ class EvalTable:
     protocol: dict
     notes: list[str] = field(default_factory=list)
     per_camera: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    swd_levels: dict[str, dict[str, list[float]]] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         """JSON-ready dict; an infinite PSNR (identical images) is the string "inf"."""
@@ -82,6 +93,7 @@ class EvalTable:
                 m: {c: {k: _jsonable(v) for k, v in vals.items()} for c, vals in cams.items()}
                 for m, cams in self.per_camera.items()
             },
+            "swd_levels": self.swd_levels,
             "protocol": self.protocol,
             "notes": self.notes,
         }
@@ -114,9 +126,11 @@ class EvalTable:
         ]
         if p.get("generative_camera"):
             lines.append(
-                f"- Generative (FID, FVD): camera {p['generative_camera']} "
+                f"- Generative (SWD, ST-SWD, FID, FVD): camera {p['generative_camera']} "
                 f"({p['generative_camera_choice']}), {len(p['generative_frames'])} frames, "
-                f"subject-centred {p['crop']}² crops."
+                f"subject-centred {p['crop']}² crops; SWD and ST-SWD ×10³, the mean over "
+                f"pyramid levels {p['crop']}…{p['swd']['levels'][-1][0]} px "
+                f"({p['swd']['st_frames']}-frame windows for ST-SWD)."
             )
         lines += [f"- {n}" for n in self.notes]
         return "\n".join(lines) + "\n"
@@ -153,6 +167,10 @@ def evaluate(
     extra: method → {column: value} appended as columns (e.g. dynamics energy).
     progress(step, done, total) is called after each evaluated image.
     """
+    if crop < swd.MIN_SIZE:
+        raise DynaError(
+            f"crop {crop} px is too small for SWD", fix=f"use a crop of at least {swd.MIN_SIZE} px"
+        )
     ds = Dataset.open(reference_dataset)
     methods = {name: Path(folder) for name, folder in methods.items()}
     _check_methods(methods, extra)
@@ -179,6 +197,8 @@ def evaluate(
     notes = [] if lpips_model else ["LPIPS skipped: no --lpips-weights file given."]
     gen_notes, detectors = _detectors(inception, i3d, len(all_frames), fvd_clip)
     notes += gen_notes
+    if len(all_frames) < ST_SWD_FRAMES:
+        notes.append(f"ST-SWD skipped: {len(all_frames)} frames; it needs at least {ST_SWD_FRAMES}.")
 
     per_image, per_camera = _reconstruction(
         ds, methods, recon_cams, recon_frames, lpips_model, progress
@@ -187,11 +207,11 @@ def evaluate(
         m: {k: None for k in METRICS} | {k: _mean(v) for k, v in vals.items()}
         for m, vals in per_image.items()
     }
-    if detectors:
-        for m, values in _generative(
-            ds, methods, gen_cam, all_frames, crop, detectors, fvd_clip, progress
-        ).items():
-            rows[m].update(values)
+    generative_rows, swd_levels = _generative(
+        ds, methods, gen_cam, all_frames, crop, detectors, fvd_clip, progress
+    )
+    for m, values in generative_rows.items():
+        rows[m].update(values)
     extra_cols = _add_extra(rows, extra)
 
     protocol = {
@@ -207,6 +227,9 @@ def evaluate(
         "generative_frames": all_frames,
         "crop": int(crop),
         "fvd_clip": int(fvd_clip),
+        "swd": {"patch": swd.PATCH, "per_level": swd.PER_LEVEL, "directions": swd.DIRECTIONS,
+                "repeats": swd.REPEATS, "seed": 0, "st_frames": ST_SWD_FRAMES,
+                "levels": [list(size) for size in swd.pyramid_sizes((crop, crop))]},
         "lpips_weights": None
         if lpips_weights is None
         else [str(p) for p in _as_list(lpips_weights)],
@@ -215,7 +238,9 @@ def evaluate(
         "i3d": None if i3d is None else str(i3d),
     }
     labels = {k: METRICS[k][0] for k in METRICS} | {k: k for k in extra_cols}
-    table = EvalTable(rows, list(METRICS) + extra_cols, labels, protocol, notes, per_camera)
+    table = EvalTable(
+        rows, list(METRICS) + extra_cols, labels, protocol, notes, per_camera, swd_levels
+    )
     out = Path(out)
     write_json(out / "eval.json", table.to_json())
     write_text(out / "eval.md", table.to_markdown())
@@ -488,8 +513,18 @@ def _detectors(
     return notes, {kind: generative.load_detector(p, kind) for kind, p in paths.items()}
 
 
+def _swd_scores(ref: np.ndarray, video: np.ndarray) -> dict[str, swd.SWDResult]:
+    """SWD and (with enough frames) ST-SWD of [T, H, W, 3] uint8 crops to the reference's."""
+    a, b = _to_tensor(list(ref)), _to_tensor(list(video))
+    scores = {"swd": swd.swd(a, b)}
+    if len(ref) >= ST_SWD_FRAMES:
+        scores["st_swd"] = swd.video_swd(a, b, frames=ST_SWD_FRAMES)
+    return scores
+
+
 def _generative(ds, methods, cam_name, frames, crop, detectors, fvd_clip, progress):
-    """{method: {"fid"|"fvd": value}} on the frontal camera's subject crops."""
+    """({method: {"swd"|"st_swd"|"fid"|"fvd": value}}, {method: {"swd"|"st_swd": per-level
+    values}}) on the frontal camera's subject crops."""
     ref, crops = _generative_crops(ds, methods, cam_name, frames, crop, progress)
     features = {}
     if "inception" in detectors:
@@ -497,13 +532,15 @@ def _generative(ds, methods, cam_name, frames, crop, detectors, fvd_clip, progre
     if "i3d" in detectors:
         features["fvd"] = lambda video: generative.i3d_features(detectors["i3d"], video, fvd_clip)
     reference = {k: generative.gaussian_fit(f(ref)) for k, f in features.items()}
-    return {
-        m: {
+    rows, levels = {}, {}
+    for m, video in crops.items():
+        scores = _swd_scores(ref, video)
+        rows[m] = {k: r.mean for k, r in scores.items()} | {
             k: generative.frechet_distance(*reference[k], *generative.gaussian_fit(f(video)))
             for k, f in features.items()
         }
-        for m, video in crops.items()
-    }
+        levels[m] = {k: r.levels for k, r in scores.items()}
+    return rows, levels
 
 
 def _generative_crops(ds, methods, cam_name, frames, crop, progress):

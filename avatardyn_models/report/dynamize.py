@@ -100,7 +100,7 @@ def _metrics_section(table) -> Section:
     columns = ["method"] + [table.labels[k] for k in table.columns]
     rows = [[m] + [_number(table.rows[m].get(k)) for k in table.columns] for m in table.rows]
     best = {table.labels[k]: ("max" if k in ("psnr", "ssim", "dynamics") else "min")
-            for k in table.columns if k in ("psnr", "ssim", "lpips", "fid", "fvd", "dynamics")}
+            for k in table.columns if k in ("psnr", "ssim", "lpips", "fid", "fvd", "swd", "st_swd", "dynamics")}
     text = "  ".join(table.notes) or "See eval.md for the protocol."
     return Section("Metrics", text, [Table(columns, rows, "against the reference photos of the held-out subject",
                                            best=best)])
