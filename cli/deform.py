@@ -8,7 +8,15 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
+from cli.common import (
+    ADDRESS_HELP,
+    EXECUTOR_HELP,
+    FORCE_HELP,
+    WAIT_HELP,
+    cli_executor,
+    parse_frames,
+    report_stage,
+)
 
 
 def deform(
@@ -31,6 +39,8 @@ def deform(
                                                         "(default all).")] = None,
     overlay_frames: Annotated[str | None, typer.Option(help="Frames to overlay, e.g. 0,30 or 0:60:10 "
                                                        "(default all).")] = None,
+    force: Annotated[bool, typer.Option("--force", help=FORCE_HELP)] = False,
+    wait: Annotated[bool, typer.Option("--wait", help=WAIT_HELP)] = False,
 ) -> None:
     """Fit canonical cloth displacements per frame (chunks with overlap) and a static hair
     displacement to the point clouds; writes deform/cloth.npz and deform/surface_error.png.
@@ -52,7 +62,7 @@ def deform(
             ds, config, frames=parse_frames(frames, ds.frames), body_source=body_source,
             body_model_path=body_model_path, workers=workers, executor=units_on, overlay=overlay,
             overlay_cameras=None if overlay_cameras is None else [c.strip() for c in overlay_cameras.split(",")],
-            overlay_frames=parse_frames(overlay_frames, ds.frames),
+            overlay_frames=parse_frames(overlay_frames, ds.frames), force=force, wait=wait,
         )
     console = Console()
     s = result.summary

@@ -8,7 +8,15 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
+from cli.common import (
+    ADDRESS_HELP,
+    EXECUTOR_HELP,
+    FORCE_HELP,
+    WAIT_HELP,
+    cli_executor,
+    parse_frames,
+    report_stage,
+)
 
 
 def embed_textures(
@@ -38,6 +46,8 @@ def embed_textures(
     address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
     preview: Annotated[bool, typer.Option("--preview", help="Also write textures/preview.png "
                                           "(strip over time) and textures/preview.mp4.")] = False,
+    force: Annotated[bool, typer.Option("--force", help=FORCE_HELP)] = False,
+    wait: Annotated[bool, typer.Option("--wait", help=WAIT_HELP)] = False,
 ) -> None:
     """Solve each frame's texture from the photos and write textures/%06d.exr + index.json.
 
@@ -58,7 +68,8 @@ def embed_textures(
     )
     with cli_executor(executor, address, workers) as units_on:
         result = run_embed_textures(ds, config, frames=parse_frames(frames, ds.frames),
-                                    workers=workers, executor=units_on, preview=preview)
+                                    workers=workers, executor=units_on, preview=preview,
+                                    force=force, wait=wait)
     console = Console()
     console.print(f"textures: {len(result.frames)} frames at {resolution}² → {result.folder}")
     if result.identity is not None:

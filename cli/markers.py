@@ -8,7 +8,15 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
+from cli.common import (
+    ADDRESS_HELP,
+    EXECUTOR_HELP,
+    FORCE_HELP,
+    WAIT_HELP,
+    cli_executor,
+    parse_frames,
+    report_stage,
+)
 
 
 def markers(
@@ -34,6 +42,8 @@ def markers(
                                                         "(default all).")] = None,
     overlay_frames: Annotated[str | None, typer.Option(help="Frames to overlay, e.g. 0,10 or 0:40:10 "
                                                        "(default all).")] = None,
+    force: Annotated[bool, typer.Option("--force", help=FORCE_HELP)] = False,
+    wait: Annotated[bool, typer.Option("--wait", help=WAIT_HELP)] = False,
 ) -> None:
     """Detect 2D keypoints in every view and triangulate 3D markers into markers/.
 
@@ -53,6 +63,7 @@ def markers(
             ds, config, frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on,
             overlay=overlay, overlay_frames=parse_frames(overlay_frames, ds.frames),
             overlay_cameras=None if overlay_cameras is None else [c.strip() for c in overlay_cameras.split(",")],
+            force=force, wait=wait,
         )
     console = Console()
     summary = result.summary

@@ -7,7 +7,15 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
+from cli.common import (
+    ADDRESS_HELP,
+    EXECUTOR_HELP,
+    FORCE_HELP,
+    WAIT_HELP,
+    cli_executor,
+    parse_frames,
+    report_stage,
+)
 
 
 def reconstruct(
@@ -20,6 +28,8 @@ def reconstruct(
     workers: int = typer.Option(1, help="Worker processes."),
     executor: str = typer.Option("local", help=EXECUTOR_HELP),
     address: str = typer.Option(None, help=ADDRESS_HELP),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    wait: bool = typer.Option(False, "--wait", help=WAIT_HELP),
 ) -> None:
     """Carve a visual hull per frame and write oriented, coloured points to recon/.
 
@@ -32,7 +42,8 @@ def reconstruct(
     ds = Dataset.open(dataset)
     config = ReconConfig(voxel=voxel, max_misses=max_misses, points=points, poisson_mesh=mesh)
     with cli_executor(executor, address, workers) as units_on:
-        report = run(ds, config, frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on)
+        report = run(ds, config, frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on,
+                     force=force, wait=wait)
     report_stage(Console(), "reconstruct", report)
 
 

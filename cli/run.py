@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, WAIT_HELP, cli_executor
 
 
 def run(
@@ -22,6 +22,9 @@ def run(
     workers: int = typer.Option(1, help="Worker processes for per-frame stages."),
     executor: str = typer.Option("local", help=EXECUTOR_HELP),
     address: str = typer.Option(None, help=ADDRESS_HELP),
+    force: list[str] = typer.Option([], "--force", help="Compute this stage again, even its finished units "
+                                    "(repeatable): reconstruct | markers | track | deform | embed-textures."),
+    wait: bool = typer.Option(False, "--wait", help=WAIT_HELP),
 ) -> None:
     """Ingest → reconstruct → markers → track → deform → embed-textures, skipping finished work.
 
@@ -32,7 +35,8 @@ def run(
     console = Console()
     options = PipelineOptions(format=format, detector=detector, body=body,
                               body_model_path=None if body_model_path is None else str(body_model_path),
-                              texture_resolution=resolution, views=views, workers=workers)
+                              texture_resolution=resolution, views=views, workers=workers,
+                              force=tuple(force), wait=wait)
     with cli_executor(executor, address, workers) as chosen:
         report = run_pipeline(source, dataset, options, console=console, executor=chosen)
     for stage, seconds in report.seconds.items():

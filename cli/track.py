@@ -7,7 +7,15 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor, parse_frames, report_stage
+from cli.common import (
+    ADDRESS_HELP,
+    EXECUTOR_HELP,
+    FORCE_HELP,
+    WAIT_HELP,
+    cli_executor,
+    parse_frames,
+    report_stage,
+)
 
 
 def track(
@@ -24,6 +32,8 @@ def track(
     overlay: bool = typer.Option(False, "--overlay", help="Draw the fitted body over the photos (track/overlay/)."),
     overlay_cameras: str = typer.Option(None, help="Cameras for --overlay, comma-separated (default all)."),
     overlay_frames: str = typer.Option(None, help="Frames for --overlay, e.g. 0:60:10 (default all)."),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    wait: bool = typer.Option(False, "--wait", help=WAIT_HELP),
 ) -> None:
     """Fit the body model to the markers and point clouds; write track/body.npz and
     track/residuals.png.
@@ -43,7 +53,8 @@ def track(
     console = Console()
     with cli_executor(executor, address, workers) as units_on:
         report = run(ds, config, body=body, body_model_path=body_model_path,
-                     frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on)
+                     frames=parse_frames(frames, ds.frames), workers=workers, executor=units_on,
+                     force=force, wait=wait)
     for step, step_report in report.steps.items():
         report_stage(console, f"track {step}", step_report)
     summary = report.summary

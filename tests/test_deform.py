@@ -222,7 +222,8 @@ def test_stage_run_on_a_test_capture(recon_dataset, tmp_path):
     assert Dataset.open(dataset.root).stage("deform")["summary"]["chunks"] == 1
     (dataset.root / "deform" / "chunks" / "000000-000005.npz").unlink()
     again = run_deform(dataset, LIGHT, body_source="gt", progress=False)
-    assert again.report.skipped == 1 and again.report.done == 0  # resumed; the lost file refitted
+    assert again.report.redone == {"000000-000005": "deform/chunks/000000-000005.npz missing"}
+    assert again.report.skipped == 0 and again.report.done == 1  # the lost file refitted
     np.testing.assert_allclose(read_cloth(again.cloth).cloth, cloth.cloth, atol=1e-6)
     body, frames, vertices = deformed_vertices(dataset, [2])
     written = export_deform_meshes(dataset, tmp_path / "meshes", frames=[2])

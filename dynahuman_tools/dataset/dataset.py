@@ -2,9 +2,12 @@
 
 `dataset.json` is written only by the process that created or opened the `Dataset`,
 always atomically and under a lock, merging the stage records other processes wrote
-meanwhile, so two stages can run side by side. A `Dataset` sent to a worker process
-(pickled) arrives as a read-only view: workers write their unit files, the owner
-records them.
+meanwhile, so two stages can run side by side. Each process writes only the records of
+the stages it runs, and the stage lock (`dynahuman_tools.run.lock`) keeps a stage to one
+process, so the read-merge-write never loses another process's record; `begin_stage`
+re-reads its stage's record from disk, as the lock's previous holder may have changed it
+after this `Dataset` was opened. A `Dataset` sent to a worker process (pickled) arrives
+as a read-only view: workers write their unit files, the owner records them.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ class Dataset:
         self._cameras: dict[str, Camera] | None = None
         self._frame_set = frozenset(manifest["frames"])
         self._done = {n: set(r.get("units_done", [])) for n, r in manifest["stages"].items()}
+        self._stage_units: dict[str, frozenset[str]] = {}  # of the stages begun here
         self._dirty: set[str] = set()
         self._last_write = time.monotonic()
         self._write_s = 0.0
@@ -358,16 +362,34 @@ class Dataset:
     def units_done(self, name: str) -> set[str]:
         return set(self._done.get(name, ()))
 
+    def unit_bytes(self, name: str) -> dict[str, object]:
+        """Unit → byte sizes of its output files when it finished (see `mark_units_done`)."""
+        record = self._manifest["stages"].get(name) or {}
+        sizes = record.get("unit_bytes")
+        return dict(sizes) if isinstance(sizes, dict) else {}
+
     def begin_stage(
-        self, name: str, params: dict, *, units_total: int | None = None, keep_units: bool = False
+        self,
+        name: str,
+        params: dict,
+        *,
+        units: list[str] | None = None,
+        units_total: int | None = None,
+        keep_units: bool = False,
+        force: bool = False,
     ) -> str | None:
         """Mark stage `name` running with `params`; return a note if finished units were dropped.
 
         Finished units of an earlier run are kept when its params are equal, or when the
-        caller knows its units are still valid under the new params (`keep_units`).
+        caller knows its units are still valid under the new params (`keep_units`), and
+        not `force`. `units`: the units this run may record (`mark_units_done` refuses
+        others); `units_total` becomes the number of them and of the finished units kept
+        (an earlier run over other frames keeps its units), so it is never below the
+        units done. Give `units_total` alone where only the count is known.
         """
         mf.check_plain_name(name, "stage name", self._root)
         params = mf.jsonable(params)
+        self._reload_record(name)
         previous = self._manifest["stages"].get(name)
         record = {
             "status": "running",
@@ -379,10 +401,11 @@ class Dataset:
         }
         note = None
         if previous is not None and previous.get("units_done"):
-            if previous.get("params") == params or keep_units:
-                record["units_done"] = list(previous["units_done"])
-                if "unit_info" in previous:
-                    record["unit_info"] = previous["unit_info"]
+            if force:
+                note = f"stage '{name}': forced; {len(previous['units_done'])} finished units will be recomputed"
+                log.info(note)
+            elif previous.get("params") == params or keep_units:
+                record.update(_kept_units(previous))
             else:
                 note = (
                     f"stage '{name}': parameters changed "
@@ -390,31 +413,68 @@ class Dataset:
                     f"{len(previous['units_done'])} finished units will be recomputed"
                 )
                 log.warning(note)
+        if units is not None:
+            record["units_total"] = len(set(units).union(record["units_done"]))
         self._set_record(name, record)
+        if units is None:
+            self._stage_units.pop(name, None)
+        else:
+            self._stage_units[name] = frozenset(units)
         self._write_manifest()
         return note
 
     def mark_units_done(
-        self, name: str, units: list[str], info: dict[str, dict] | None = None
+        self,
+        name: str,
+        units: list[str],
+        info: dict[str, dict] | None = None,
+        sizes: dict[str, list[int]] | None = None,
     ) -> None:
-        """Record finished `units` of a running stage, with optional small `{unit: info}`.
+        """Record finished `units` of a running stage, with optional small `{unit: info}`
+        and `{unit: byte sizes of its output files}` (checked when the stage runs again).
 
         The manifest is rewritten at most every `flush_interval_s`; `finish_stage`,
-        `fail_stage`, `interrupt_stage` and `flush` always write it.
+        `fail_stage`, `interrupt_stage` and `flush` always write it. A unit outside the
+        stage's `units` (see `begin_stage`), or more units than `units_total`, is a bug
+        of the caller: ValueError, nothing recorded.
         """
         record = self._running_record(name)
         done = self._done[name]
-        for unit in units:
-            if unit not in done:
-                done.add(unit)
-                record["units_done"].append(unit)
+        new = [u for u in dict.fromkeys(units) if u not in done]
+        self._check_unit_count(name, record, new)
+        for unit in new:
+            done.add(unit)
+            record["units_done"].append(unit)
         if info:
             record.setdefault("unit_info", {}).update(mf.jsonable(info))
+        if sizes:
+            record.setdefault("unit_bytes", {}).update(mf.jsonable(sizes))
         # A long capture's manifest takes tens of ms to rewrite; spacing writes by 20x their
         # cost keeps the bookkeeping under 5% of the run. 0 means write on every call.
         spacing = self.flush_interval_s and max(self.flush_interval_s, 20 * self._write_s)
         if time.monotonic() - self._last_write >= spacing:
             self._write_manifest()
+
+    def drop_units(self, name: str, units: list[str]) -> None:
+        """Forget finished `units` of a running stage (their files are gone or damaged)."""
+        record = self._running_record(name)
+        gone = set(units)
+        self._done[name] -= gone
+        record["units_done"] = [u for u in record["units_done"] if u not in gone]
+        for key in ("unit_info", "unit_bytes"):
+            if key in record:
+                record[key] = {u: v for u, v in record[key].items() if u not in gone}
+
+    def _check_unit_count(self, name: str, record: dict, new: list[str]) -> None:
+        allowed = self._stage_units.get(name)
+        outside = [u for u in new if allowed is not None and u not in allowed]
+        if outside:
+            raise ValueError(f"stage '{name}': unit {outside[0]!r} is not one of the stage's units")
+        total = record.get("units_total")
+        if total is not None and len(record["units_done"]) + len(new) > total:
+            raise ValueError(
+                f"stage '{name}': {len(record['units_done']) + len(new)} units done of {total}"
+            )
 
     def finish_stage(self, name: str, summary: dict | None = None) -> None:
         """Mark stage `name` done with an optional `summary` (dataset-relative paths only)."""
@@ -460,6 +520,17 @@ class Dataset:
             )
         self._dirty.add(name)
         return record
+
+    def _reload_record(self, name: str) -> None:
+        """Take stage `name`'s record from disk unless this process has unwritten changes."""
+        if self._read_only or name in self._dirty:
+            return
+        path = self._root / MANIFEST
+        with self._locked():
+            record = self._records_on_disk(path).get(name)
+        if record is not None:
+            self._manifest["stages"][name] = record
+            self._done[name] = set(record.get("units_done", []))
 
     def _set_record(self, name: str, record: dict) -> None:
         self._manifest["stages"][name] = record
@@ -528,7 +599,9 @@ class Dataset:
         usage = self.disk_usage()
         stage_names = list(self._manifest["stages"])
         stage_names += [
-            n for n in usage if n not in (".", "images", "masks") and n not in stage_names
+            n
+            for n in usage
+            if n not in (".", "images", "masks") and not n.startswith(".") and n not in stage_names
         ]
         return {
             "root": str(self._root),
@@ -675,6 +748,15 @@ def _check_camera_names(path: Path, names: list[str]) -> None:
             path=path,
             fix="restore the cameras.json written with this dataset, or re-run `dyna ingest`",
         )
+
+
+def _kept_units(previous: dict) -> dict:
+    """The finished units of record `previous`, with their info and output sizes."""
+    kept = {"units_done": list(previous["units_done"])}
+    for key in ("unit_info", "unit_bytes"):
+        if isinstance(previous.get(key), dict):
+            kept[key] = previous[key]
+    return kept
 
 
 def _describe_changes(old: dict, new: dict) -> str:

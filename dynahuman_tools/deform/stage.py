@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -44,7 +45,8 @@ from dynahuman_tools.deform.plots import plot_surface_error
 from dynahuman_tools.errors import StageError
 from dynahuman_tools.io import write_npz
 from dynahuman_tools.overlay import write_overlays
-from dynahuman_tools.run import StageReport, run_stage
+from dynahuman_tools.run import StageReport, run_stage, stage_lock
+from dynahuman_tools.run.outputs import damage
 from dynahuman_tools.track.io import read_scan
 
 log = logging.getLogger(__name__)
@@ -62,8 +64,10 @@ class DeformResult:
 
 
 def load_motion_body(motion: BodyMotion, body_model_path: str | Path | None = None) -> BodyModel:
-    """The body model `motion` was fitted with; StageError if its topology differs."""
-    body = load_body_model(motion.body_model, body_model_path or motion.body_model_path or None)
+    """The body model `motion` was fitted with (`body_model_path` from the user, else the
+    `.npz` recorded with the motion); StageError if its topology differs."""
+    body = load_body_model(motion.body_model, body_model_path or None,
+                           recorded_path=motion.body_model_path, recorded_in=motion.path)
     if body.topology_id != motion.topology_id:
         raise StageError(f"the body model's topology {body.topology_id} differs from the one the "
                          f"body was fitted with, {motion.topology_id}", path=motion.path,
@@ -124,8 +128,14 @@ def run_deform(
     overlay_cameras: list[str] | None = None,
     overlay_frames: list[int] | None = None,
     progress: bool = True,
+    force: bool = False,
+    wait: bool = False,
 ) -> DeformResult:
-    """Fit hair and per-frame cloth displacements of `dataset` (module docstring)."""
+    """Fit hair and per-frame cloth displacements of `dataset` (module docstring).
+
+    `force`: fit the hair and every chunk again; `wait`: for another process running
+    this stage, instead of failing.
+    """
     motion = read_body_motion(dataset, body_source)
     body = load_motion_body(motion, body_model_path)
     tracked = {int(f) for f in motion.frames}
@@ -137,44 +147,52 @@ def run_deform(
                          path=dataset.stage_dir("recon"), fix="run `dyna reconstruct DATASET` first")
     params = {**config.to_dict(), "body_source": body_source, "body_digest": motion.digest(),
               "hair_frame": with_cloud[0]}
-    hair = _static_hair(dataset, body, motion, with_cloud[0], config, params)
-    ranges = chunk_ranges(len(frames), config.chunk_frames, config.chunk_overlap)
-    chunks = {chunk_name(frames[a:b]): tuple(frames[a:b]) for a, b in ranges}
-    unit_fn = DeformChunk(dataset, config, motion, hair, chunks,
-                          None if body_model_path is None else str(body_model_path))
-    report = run_stage(dataset, STAGE, list(chunks), unit_fn, params=params, executor=executor,
-                       workers=workers, progress=progress, description="deform",
-                       output_dirs=[dataset.stage_dir(STAGE) / "chunks"])
-    if report.failed:
-        return DeformResult(report, None, None, {})
-    out = dataset.stage_dir(STAGE)
-    result = _blend(dataset, motion, body, frames, ranges, unit_fn)
-    write_cloth(out / "cloth.npz", result)
-    borders = border_rows(ranges)
-    plot_surface_error(out / "surface_error.png", result.frames, result.error_before,
-                       result.error_after, result.frames_without_points, borders)
-    summary = _summary(result, ranges, body_source)
-    overlays = []
-    if overlay:
-        chosen = frames if overlay_frames is None else [f for f in overlay_frames if f in set(frames)]
-        rows = np.array([frames.index(f) for f in chosen], dtype=int)
-        displacement = result.cloth[rows] + result.hair[None]
-        posed = pose_frames(body, motion, motion.rows(chosen), displacement).vertices.numpy()
-        overlays = write_overlays(dataset, chosen, posed, body.faces.numpy(), overlay_cameras)
-        summary["overlays"] = len(overlays)
-    # run_stage closed the record before the blend; reopen it (keeping the units) to
-    # attach the summary, which only exists now.
-    dataset.begin_stage(STAGE, params, units_total=len(chunks), keep_units=True)
-    dataset.finish_stage(STAGE, summary)
+    with stage_lock(dataset, STAGE, wait=wait):
+        hair = _static_hair(dataset, body, motion, with_cloud[0], config, params, force)
+        ranges = chunk_ranges(len(frames), config.chunk_frames, config.chunk_overlap)
+        chunks = {chunk_name(frames[a:b]): tuple(frames[a:b]) for a, b in ranges}
+        unit_fn = DeformChunk(dataset, config, motion, hair, chunks,
+                              None if body_model_path is None else str(body_model_path))
+        report = run_stage(dataset, STAGE, list(chunks), unit_fn, params=params, executor=executor,
+                           workers=workers, progress=progress, description="deform",
+                           output_dirs=[dataset.stage_dir(STAGE) / "chunks"],
+                           outputs=functools.partial(unit_outputs, str(dataset.root)), force=force)
+        if report.failed:
+            return DeformResult(report, None, None, {})
+        out = dataset.stage_dir(STAGE)
+        result = _blend(dataset, motion, body, frames, ranges, unit_fn)
+        write_cloth(out / "cloth.npz", result)
+        borders = border_rows(ranges)
+        plot_surface_error(out / "surface_error.png", result.frames, result.error_before,
+                           result.error_after, result.frames_without_points, borders)
+        summary = _summary(result, ranges, body_source)
+        overlays = []
+        if overlay:
+            chosen = frames if overlay_frames is None else [f for f in overlay_frames if f in set(frames)]
+            rows = np.array([frames.index(f) for f in chosen], dtype=int)
+            displacement = result.cloth[rows] + result.hair[None]
+            posed = pose_frames(body, motion, motion.rows(chosen), displacement).vertices.numpy()
+            overlays = write_overlays(dataset, chosen, posed, body.faces.numpy(), overlay_cameras)
+            summary["overlays"] = len(overlays)
+        # run_stage closed the record before the blend; reopen it (keeping the units) to
+        # attach the summary, which only exists now.
+        dataset.begin_stage(STAGE, params, units=list(chunks), keep_units=True)
+        dataset.finish_stage(STAGE, summary)
     return DeformResult(report, out / "cloth.npz", out / "surface_error.png", summary, overlays)
 
 
+def unit_outputs(root: str, unit: str) -> list[Path]:
+    """The file `DeformChunk` writes for chunk `unit`."""
+    return [Path(root) / STAGE / "chunks" / f"{unit}.npz"]
+
+
 def _static_hair(dataset: Dataset, body: BodyModel, motion: BodyMotion, frame: int,
-                 config: DeformConfig, params: dict) -> np.ndarray:
-    """`deform/hair.npz` if it was fitted with the same `params`, else fit and write it."""
+                 config: DeformConfig, params: dict, force: bool) -> np.ndarray:
+    """`deform/hair.npz` if it is whole and was fitted with the same `params` (and not
+    `force`), else fit and write it."""
     path = dataset.stage_dir(STAGE) / "hair.npz"
     key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
-    if path.is_file():
+    if not force and damage([path], None, dataset.root) is None:
         with np.load(path, allow_pickle=False) as z:
             if str(z["key"]) == key and z["hair"].shape == (body.num_vertices, 3):
                 return z["hair"]
@@ -187,12 +205,8 @@ def _static_hair(dataset: Dataset, body: BodyModel, motion: BodyMotion, frame: i
 
 
 def _blend(dataset, motion, body, frames, ranges, unit_fn: DeformChunk) -> ClothResult:
-    """Read the chunk files (recomputing any recorded as done but since deleted) and blend."""
+    """Read the chunk files (whole: `run_stage` checked or wrote them) and blend them."""
     units = list(unit_fn.chunks)
-    for unit in units:
-        if not chunk_path(dataset, unit).is_file():
-            log.warning("%s is missing although recorded as done; fitting it again", chunk_path(dataset, unit))
-            unit_fn(unit)
     parts = [read_chunk(chunk_path(dataset, u)) for u in units]
     for part, (a, b), unit in zip(parts, ranges, units):
         if list(part["frames"]) != frames[a:b]:

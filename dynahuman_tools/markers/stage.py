@@ -9,6 +9,7 @@ point to bad calibration, and the frames without markers with the reason.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -23,7 +24,7 @@ from dynahuman_tools.markers.layouts import COCO17_FEET
 from dynahuman_tools.markers.overlay import draw_overlay
 from dynahuman_tools.markers.triangulate import Triangulation, triangulate_cameras
 from dynahuman_tools.overlay import write_overlay_image
-from dynahuman_tools.run import StageReport, run_stage
+from dynahuman_tools.run import StageReport, run_stage, stage_lock
 
 log = logging.getLogger(__name__)
 
@@ -102,8 +103,14 @@ def run_markers(
     overlay_cameras: list[str] | None = None,
     overlay_frames: list[int] | None = None,
     progress: bool = True,
+    force: bool = False,
+    wait: bool = False,
 ) -> MarkersResult:
-    """Detect, triangulate and write the markers of `dataset` (see the module docstring)."""
+    """Detect, triangulate and write the markers of `dataset` (see the module docstring).
+
+    `force`: detect again in frames already done; `wait`: for another process running
+    this stage, instead of failing.
+    """
     if config.min_views < 2:
         raise StageError(f"--min-views {config.min_views} is below 2", fix="use --min-views 2 or more")
     if config.min_views > len(dataset.camera_names):
@@ -115,32 +122,34 @@ def run_markers(
     detector = _detector(dataset, config)
     units = [f"{f:06d}" for f in frames]
     params = config.detection_params()
-    report = run_stage(dataset, STAGE, units, DetectFrame(dataset, detector), params=params,
-                       executor=executor, workers=workers, progress=progress,
-                       description=f"markers ({config.detector})")
-    kp = _gather_keypoints(dataset, frames, report.failed, DetectFrame(dataset, detector))
-    cameras = [dataset.cameras[c] for c in dataset.camera_names]
-    tri, views_seen = triangulate_frames(kp, cameras, config)
-    markers = np.concatenate([tri.points, tri.confidence[:, None]], 1)
-    markers = markers.reshape(len(frames), LAYOUT.size, 4).astype(np.float32)
-    out = dataset.stage_dir(STAGE)
-    frames_a = np.asarray(frames, dtype=np.int32)
-    write_npz(out / "keypoints2d.npz", frames=frames_a, cams=np.array(dataset.camera_names),
-              kp=kp.astype(np.float32), layout=np.array(LAYOUT.name))
-    write_npz(out / "markers3d.npz", frames=frames_a, markers=markers, names=np.array(LAYOUT.names),
-              layout=np.array(LAYOUT.name))
-    summary = _summary(dataset, config, frames, tri, views_seen, report.failed)
-    for warning in summary["warnings"]:
-        log.warning(warning)
-    overlays = []
-    if overlay:
-        overlays = write_overlays(dataset, frames, kp, markers, overlay_cameras, overlay_frames)
-        summary["overlays"] = len(overlays)
-    if not report.failed:
-        # run_stage closed the record before triangulation; reopen it (keeping the units)
-        # to attach the summary, which only exists now.
-        dataset.begin_stage(STAGE, params, units_total=len(units), keep_units=True)
-        dataset.finish_stage(STAGE, summary)
+    with stage_lock(dataset, STAGE, wait=wait):
+        report = run_stage(dataset, STAGE, units, DetectFrame(dataset, detector), params=params,
+                           executor=executor, workers=workers, progress=progress,
+                           description=f"markers ({config.detector})",
+                           outputs=functools.partial(unit_outputs, str(dataset.root)), force=force)
+        kp = _gather_keypoints(dataset, frames, report.failed)
+        cameras = [dataset.cameras[c] for c in dataset.camera_names]
+        tri, views_seen = triangulate_frames(kp, cameras, config)
+        markers = np.concatenate([tri.points, tri.confidence[:, None]], 1)
+        markers = markers.reshape(len(frames), LAYOUT.size, 4).astype(np.float32)
+        out = dataset.stage_dir(STAGE)
+        frames_a = np.asarray(frames, dtype=np.int32)
+        write_npz(out / "keypoints2d.npz", frames=frames_a, cams=np.array(dataset.camera_names),
+                  kp=kp.astype(np.float32), layout=np.array(LAYOUT.name))
+        write_npz(out / "markers3d.npz", frames=frames_a, markers=markers, names=np.array(LAYOUT.names),
+                  layout=np.array(LAYOUT.name))
+        summary = _summary(dataset, config, frames, tri, views_seen, report.failed)
+        for warning in summary["warnings"]:
+            log.warning(warning)
+        overlays = []
+        if overlay:
+            overlays = write_overlays(dataset, frames, kp, markers, overlay_cameras, overlay_frames)
+            summary["overlays"] = len(overlays)
+        if not report.failed:
+            # run_stage closed the record before triangulation; reopen it (keeping the units)
+            # to attach the summary, which only exists now.
+            dataset.begin_stage(STAGE, params, units=units, keep_units=True)
+            dataset.finish_stage(STAGE, summary)
     return MarkersResult(report, summary, out / "keypoints2d.npz", out / "markers3d.npz", overlays)
 
 
@@ -244,21 +253,20 @@ def _kp2d_path(dataset: Dataset, frame: int) -> Path:
     return dataset.stage_dir(STAGE) / "kp2d" / f"{frame:06d}.npz"
 
 
-def _gather_keypoints(dataset: Dataset, frames: list[int], failed: dict[str, str],
-                      detect: DetectFrame) -> np.ndarray:
-    """[F, C, K, 3] from the per-frame files; frames whose unit failed stay zero.
+def unit_outputs(root: str, unit: str) -> list[Path]:
+    """The file `DetectFrame` writes for frame `unit`."""
+    return [Path(root) / STAGE / "kp2d" / f"{unit}.npz"]
 
-    A frame recorded as done whose file has since been deleted is detected again here.
-    """
+
+def _gather_keypoints(dataset: Dataset, frames: list[int], failed: dict[str, str]) -> np.ndarray:
+    """[F, C, K, 3] from the per-frame files (whole: `run_stage` checked or wrote them);
+    frames whose unit failed stay zero."""
     names = dataset.camera_names
     kp = np.zeros((len(frames), len(names), LAYOUT.size, 3), dtype=np.float32)
     for i, frame in enumerate(frames):
         if f"{frame:06d}" in failed:
             continue
         path = _kp2d_path(dataset, frame)
-        if not path.is_file():
-            log.warning("%s is missing although recorded as done; detecting frame %d again", path, frame)
-            detect(f"{frame:06d}")
         with np.load(path, allow_pickle=False) as z:
             if [str(c) for c in z["cams"]] != names or str(z["layout"]) != LAYOUT.name:
                 raise StageError(

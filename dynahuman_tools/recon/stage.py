@@ -40,6 +40,12 @@ def poisson_mesh(points: np.ndarray, normals: np.ndarray, depth: int = 8):
     return trimesh.Trimesh(m.vertex_matrix(), m.face_matrix(), process=True)
 
 
+def unit_outputs(root: str, poisson_mesh: bool, unit: str) -> list[Path]:
+    """The files `reconstruct_unit` writes for frame `unit`."""
+    folder = Path(root) / STAGE
+    return [folder / f"{unit}.ply"] + ([folder / "mesh" / f"{unit}.ply"] if poisson_mesh else [])
+
+
 def reconstruct_unit(root: str, config: dict, unit: str) -> dict:
     """Reconstruct frame `unit` of the dataset at `root` and write its files atomically."""
     dataset = Dataset.open(root)
@@ -92,8 +98,12 @@ def reconstruct(
     workers: int = 1,
     executor=None,
     progress: bool = True,
+    force: bool = False,
+    wait: bool = False,
 ) -> StageReport:
-    """Run the reconstruct stage over `frames` (default: all), skipping finished frames."""
+    """Run the reconstruct stage over `frames` (default: all), skipping finished frames
+    whose files are whole (`force`: recompute them too; `wait`: for another process
+    running this stage, instead of failing)."""
     if not dataset.camera_names:
         raise StageError("dataset has no cameras", path=dataset.root, fix="re-run `dyna ingest`")
     frames = dataset.frames if frames is None else frames
@@ -109,4 +119,7 @@ def reconstruct(
         description="reconstruct",
         progress=progress,
         finalize=mask_agreement_summary,
+        outputs=functools.partial(unit_outputs, str(dataset.root), config.poisson_mesh),
+        force=force,
+        wait=wait,
     )

@@ -1,6 +1,7 @@
 """Running a stage over its units (frames, chunks): executors, resumability, progress."""
 
 from dynahuman_tools.run.executor import Executor, LocalExecutor, make_executor, register_executor
+from dynahuman_tools.run.lock import stage_lock
 from dynahuman_tools.run.stage import StageReport, run_stage
 
 __all__ = [
@@ -10,4 +11,5 @@ __all__ = [
     "make_executor",
     "register_executor",
     "run_stage",
+    "stage_lock",
 ]

@@ -31,6 +31,8 @@ class PipelineOptions:
     texture_resolution: int = 256
     views: int = 32
     workers: int = 1
+    force: tuple[str, ...] = ()  # stages (names of STAGES after ingest) to compute again
+    wait: bool = False  # for another process running a stage, instead of failing
 
 
 @dataclass
@@ -62,15 +64,19 @@ def _stage_calls(options: PipelineOptions, executor) -> dict[str, Callable[[Data
     from dynahuman_tools.texture.stage import EmbedConfig, run_embed_textures
     from dynahuman_tools.track.stage import track
 
-    run = {"workers": options.workers, "executor": executor}
+    def run(name: str) -> dict:
+        return {"workers": options.workers, "executor": executor, "wait": options.wait,
+                "force": name in options.force}
+
     body_path = options.body_model_path
     return {
-        "reconstruct": lambda ds: reconstruct(ds, **run),
-        "markers": lambda ds: run_markers(ds, MarkersConfig(detector=options.detector), **run),
-        "track": lambda ds: track(ds, body=options.body, body_model_path=body_path, **run),
-        "deform": lambda ds: run_deform(ds, body_model_path=body_path, **run),
+        "reconstruct": lambda ds: reconstruct(ds, **run("reconstruct")),
+        "markers": lambda ds: run_markers(ds, MarkersConfig(detector=options.detector), **run("markers")),
+        "track": lambda ds: track(ds, body=options.body, body_model_path=body_path, **run("track")),
+        "deform": lambda ds: run_deform(ds, body_model_path=body_path, **run("deform")),
         "embed-textures": lambda ds: run_embed_textures(
-            ds, EmbedConfig(resolution=options.texture_resolution, views=options.views), **run
+            ds, EmbedConfig(resolution=options.texture_resolution, views=options.views),
+            **run("embed-textures"),
         ),
     }
 
@@ -90,9 +96,18 @@ def run_pipeline(
     """
     from dynahuman_tools.ingest import ingest
 
+    unknown = sorted(set(options.force) - set(STAGES[1:]))
+    if unknown:
+        raise StageError(
+            f"--force {unknown[0]!r} is not a stage that can be forced",
+            fix=f"choose from {', '.join(STAGES[1:])} (re-ingest with `dyna ingest --overwrite`)",
+        )
     console = console or Console(stderr=True)
     source = Path(source)
     is_dataset = (source / "dataset.json").is_file()
+    if not source.exists():
+        raise StageError("no such capture or dataset folder", path=source,
+                         fix="check the path: dyna run CAPTURE DATASET, or dyna run DATASET")
     if not is_dataset and dataset is None:
         raise StageError(
             f"{source} is a capture, not a dataset", path=source,

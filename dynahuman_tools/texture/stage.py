@@ -14,6 +14,7 @@ colour is the subject as lit in that frame, its normal layer that frame's pose.
 
 from __future__ import annotations
 
+import functools
 import logging
 import shutil
 from dataclasses import asdict, dataclass, field
@@ -25,7 +26,7 @@ from dynahuman_tools.body.texel_map import TexelMap
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
 from dynahuman_tools.io import atomic_path
-from dynahuman_tools.run import StageReport, run_stage
+from dynahuman_tools.run import StageReport, run_stage, stage_lock
 from dynahuman_tools.texture.embed import SolveConfig, embed_body_frame
 from dynahuman_tools.texture.exr import COMPRESSIONS, write_exr
 from dynahuman_tools.texture.posed import load_body_sequence, resolve_source
@@ -130,8 +131,14 @@ def run_embed_textures(
     executor=None,
     preview: bool = False,
     progress: bool = True,
+    force: bool = False,
+    wait: bool = False,
 ) -> EmbedResult:
-    """Embed the texture video of `dataset` (see the module docstring)."""
+    """Embed the texture video of `dataset` (see the module docstring).
+
+    `force`: embed frames already done again; `wait`: for another process running this
+    stage, instead of failing.
+    """
     _check_config(dataset, config)
     source = resolve_source(dataset, config.body_source)
     seq = load_body_sequence(dataset, source, config.gt_path)  # fails early naming the file
@@ -140,28 +147,35 @@ def run_embed_textures(
     cameras = [names[k] for k in select_views([dataset.cameras[n] for n in names], config.views)]
     folder = dataset.stage_dir(STAGE)
     tmap = TexelMap.for_body(seq.body, config.resolution)
-    write_valid_mask(folder, tmap.valid)
     unit = EmbedFrame(dataset, config, source, cameras)
     params = {**config.unit_params(source), "cameras": cameras}
-    report = run_stage(dataset, STAGE, [f"{f:06d}" for f in frames], unit, params=params,
-                       executor=executor, workers=workers, progress=progress,
-                       description=f"embed-textures ({source})")
-    done = sorted(int(u) for u in dataset.units_done(STAGE)
-                  if (folder / f"{u}.exr").is_file())
-    identity = _write_identity(folder, done, config.identity_frame)
-    index = TextureIndex(
-        resolution=config.resolution, body_model=seq.body.name, topology_id=seq.body.topology_id,
-        frames=done, compression=config.compression, identity=None if identity is None else IDENTITY,
-        identity_note=_identity_note(identity, done, config.identity_frame),
-        valid_texels=int(tmap.valid.sum()))
-    write_texture_index(folder, index)
-    previews = []
-    if preview and done:
-        from dynahuman_tools.texture.preview import write_previews
+    with stage_lock(dataset, STAGE, wait=wait):
+        write_valid_mask(folder, tmap.valid)
+        report = run_stage(dataset, STAGE, [f"{f:06d}" for f in frames], unit, params=params,
+                           executor=executor, workers=workers, progress=progress,
+                           description=f"embed-textures ({source})",
+                           outputs=functools.partial(unit_outputs, str(dataset.root)), force=force)
+        done = sorted(int(u) for u in dataset.units_done(STAGE)
+                      if (folder / f"{u}.exr").is_file())
+        identity = _write_identity(folder, done, config.identity_frame)
+        index = TextureIndex(
+            resolution=config.resolution, body_model=seq.body.name, topology_id=seq.body.topology_id,
+            frames=done, compression=config.compression, identity=None if identity is None else IDENTITY,
+            identity_note=_identity_note(identity, done, config.identity_frame),
+            valid_texels=int(tmap.valid.sum()))
+        write_texture_index(folder, index)
+        previews = []
+        if preview and done:
+            from dynahuman_tools.texture.preview import write_previews
 
-        previews = write_previews(folder, done, dataset.fps)
+            previews = write_previews(folder, done, dataset.fps)
     return EmbedResult(report, folder, done, None if identity is None else folder / IDENTITY,
                        previews)
+
+
+def unit_outputs(root: str, unit: str) -> list[Path]:
+    """The file `EmbedFrame` writes for frame `unit`."""
+    return [Path(root) / STAGE / f"{unit}.exr"]
 
 
 def _check_config(dataset: Dataset, config: EmbedConfig) -> None:

@@ -24,7 +24,7 @@ import torch
 from dynahuman_tools.body import BodyModel, load_body_model
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
-from dynahuman_tools.run import StageReport, run_stage
+from dynahuman_tools.run import StageReport, run_stage, stage_lock
 from dynahuman_tools.track import evaluate, io, plots
 from dynahuman_tools.track.config import TrackConfig
 from dynahuman_tools.track.fit import Motion
@@ -82,10 +82,14 @@ def track(
     workers: int = 1,
     executor=None,
     progress: bool = True,
+    force: bool = False,
+    wait: bool = False,
 ) -> TrackReport:
     """Track the body over `frames` (default: all) and write `track/body.npz`.
 
-    Stops after a step with failed units (the report lists them); a re-run resumes.
+    Stops after a step with failed units (the report lists them); a re-run resumes,
+    redoing units whose files are gone. `force`: fit every step again; `wait`: for
+    another process running this stage, instead of failing.
     """
     model = load_body_model(body, body_model_path)
     frames = sorted(dataset.frames if frames is None else frames)
@@ -101,20 +105,24 @@ def track(
               "body_model_path": model_file or None, "frames": frames}
     units = plan_units(frames, config)
     fn = functools.partial(run_unit, str(dataset.root), params)
+    outputs = functools.partial(unit_outputs, str(dataset.root))
     report = TrackReport()
-    for step in STEPS:
-        names = [u for u, (s, _, _) in units.items() if s == step]
-        # A step with one unit runs in this process: a worker would first spend seconds
-        # importing torch and building the body model.
-        report.steps[step] = run_stage(dataset, STAGE, names, fn, params=params, executor=executor,
-                                       workers=min(workers, len(names)), description=f"track {step}",
-                                       progress=progress)
-        if not report.steps[step].ok:
-            return report
-    with single_threaded():
-        report.result, report.summary = finalize(dataset, params, units)
-    dataset.begin_stage(STAGE, params, units_total=len(units))
-    dataset.finish_stage(STAGE, report.summary)
+    with stage_lock(dataset, STAGE, wait=wait):
+        for step in STEPS:
+            names = [u for u, (s, _, _) in units.items() if s == step]
+            # A step with one unit runs in this process: a worker would first spend seconds
+            # importing torch and building the body model. `force` clears the whole record
+            # with the first step.
+            report.steps[step] = run_stage(
+                dataset, STAGE, names, fn, params=params, executor=executor,
+                workers=min(workers, len(names)), description=f"track {step}", progress=progress,
+                outputs=outputs, stage_units=list(units), force=force and step == STEPS[0])
+            if not report.steps[step].ok:
+                return report
+        with single_threaded():
+            report.result, report.summary = finalize(dataset, params, units)
+        dataset.begin_stage(STAGE, params, units=list(units))
+        dataset.finish_stage(STAGE, report.summary)
     return report
 
 
@@ -278,8 +286,14 @@ def _step1_path(dataset: Dataset) -> Path:
 
 
 def _unit_path(dataset: Dataset, unit: str) -> Path:
+    return unit_outputs(str(dataset.root), unit)[0]
+
+
+def unit_outputs(root: str, unit: str) -> list[Path]:
+    """The file unit `unit` writes: `track/step1.npz` or `track/<step>/<first>-<last>.npz`."""
     step, _, rest = unit.partition("-")
-    return dataset.stage_dir(STAGE) / step / f"{rest}.npz"
+    folder = Path(root) / STAGE
+    return [folder / "step1.npz"] if step == "step1" else [folder / step / f"{rest}.npz"]
 
 
 def _median_mm(values: np.ndarray | None) -> float | None:
