@@ -52,7 +52,8 @@ class DemoSizes:
     ggd_steps: int = 300
     static_steps: int = 300
     ggd_image_scale: float = 0.5
-    dtg_resolution: int = 32
+    dtg_resolution: int = 128  # the GGD's: the residual it decodes is the DTG's own, texel for texel
+    dtg_patch: int = 4  # the UNet at 32², like the 32² DTG this replaced (0.61 vs 0.49 s a step)
     dtg_window: int = 16
     dtg_minutes: float = 2.0
     dtg_steps: int = 100000
@@ -64,7 +65,7 @@ SIZES = {
     "demo": DemoSizes(),
     "test": DemoSizes(capture="test", still_frames=3, reference_frames=8, reference_cameras=4,
                       texture_resolution=128, ggd_resolution=64, ggd_steps=12, static_steps=8,
-                      ggd_image_scale=1.0, dtg_resolution=16, dtg_window=4, dtg_minutes=0.2,
+                      ggd_image_scale=1.0, dtg_resolution=64, dtg_window=4, dtg_minutes=0.2,
                       dtg_steps=12, sample_steps=3, eval_frame_step=2),
 }
 
@@ -178,7 +179,8 @@ def _train_dtg(paths: _Paths, sizes: DemoSizes, seed: int) -> Path:
     run = paths.runs / "dtg"
     if (run / "done.json").is_file():
         return run
-    config = DTGConfig(backbone_config={"resolution": sizes.dtg_resolution, "patch": 1, "channels": [32, 64, 128]},
+    backbone = {"resolution": sizes.dtg_resolution, "patch": sizes.dtg_patch, "channels": [32, 64, 128]}
+    config = DTGConfig(backbone_config=backbone,
                        window=sizes.dtg_window, batch=2, steps=sizes.dtg_steps, lr=1e-3, warmup=50, ema=0.99,
                        sample_every=0, checkpoint_every=200, max_minutes=sizes.dtg_minutes,
                        sample_steps=sizes.sample_steps, seed=seed)

@@ -2,8 +2,9 @@
 
     python bench/bench_dtg.py [--minutes 4] [--frames 60] [--repeats 5] [--skip-quality] [--workdir DIR]
 
-Step time: median, min, max of `--repeats` optimizer steps after one warm-up step, on CPU
-and, when a CUDA device is present, on it (synchronized).
+Step time: median, min, max of `--repeats` optimizer steps after one warm-up step of the
+demo's tiny DTG (128², patch 4: the UNet at 32²), on CPU and, when a CUDA device is
+present, on it (synchronized).
 
 Quality: `dyna synth` captures (4 cameras at 128², GT textures 128²; the demo's 16
 cameras only slow the synthesis, GT textures do not depend on them) of six training clips —
@@ -48,14 +49,14 @@ TRAIN_CLIPS = ((("walk", "reach"), 0), (("squat", "wave"), 0), (("turn", "jump")
 EVAL_CLIPS = {"held_out_motion": (("jog", "arm_raise"), 0), "held_out_subject": (("jog", "arm_raise"), 1)}
 
 
-def step_time(repeats: int, resolution: int = 64, window: int = 16, batch: int = 2,
+def step_time(repeats: int, resolution: int = 128, patch: int = 4, window: int = 16, batch: int = 2,
               device: str = "cpu") -> dict:
-    """Seconds per optimizer step of the default tiny backbone on random data on `device`."""
+    """Seconds per optimizer step of the tiny backbone (default widths) on random data on `device`."""
     from avatardyn_models.dtg.backbones import build_backbone
     from avatardyn_models.dtg.data import Batch
     from avatardyn_models.dtg.train import DTGConfig, step_loss
 
-    b = build_backbone("tiny", {"resolution": resolution}).to(device)
+    b = build_backbone("tiny", {"resolution": resolution, "patch": patch}).to(device)
     opt = torch.optim.AdamW(b.parameters(), lr=1e-3)
     R = resolution
     data = Batch(torch.rand(batch, window, 3, R, R), torch.rand(batch, window, 3, R, R), torch.rand(batch, 3, R, R),
@@ -71,7 +72,7 @@ def step_time(repeats: int, resolution: int = 64, window: int = 16, batch: int =
         opt.step()
 
     seconds, _ = repeat(cuda_sync(step) if device == "cuda" else step, repeats, warmup=1)
-    return {"device": device, "resolution": R, "window": window, "batch": batch,
+    return {"device": device, "resolution": R, "patch": patch, "window": window, "batch": batch,
             "params": sum(p.numel() for p in b.parameters()), **seconds}
 
 
@@ -181,8 +182,8 @@ def main(argv: list[str] | None = None) -> dict:
         result["step_time_cuda"] = step_time(args.repeats, device="cuda")
     for st in (result["step_time"], result.get("step_time_cuda")):
         if st is not None:
-            print(f"tiny step on {st['device']} ({st['resolution']}², {st['window']} frames × batch "
-                  f"{st['batch']}, {st['params']} params): median {st['median_s']:.3f} s "
+            print(f"tiny step on {st['device']} ({st['resolution']}² patch {st['patch']}, {st['window']} "
+                  f"frames × batch {st['batch']}, {st['params']} params): median {st['median_s']:.3f} s "
                   f"(min {st['min_s']:.3f}, max {st['max_s']:.3f})")
     if not args.skip_quality:
         with tempfile.TemporaryDirectory() as tmp:

@@ -105,6 +105,105 @@ def test_tiny_backbone_shapes_and_zero_init():
     assert torch.allclose(small.decode(small.encode(c16, i16), i16), c16, atol=1e-6)
 
 
+def test_tiny_at_the_decoders_128_patchified_forward_backward():
+    """The demo's layout: 128² latents, pixel-unshuffled by 4 (colour and condition alike)
+    to a 32² UNet, pixel-shuffled back."""
+    b = build_backbone("tiny", {**TINY, "resolution": 128, "patch": 4})
+    assert b.unet.conv_in.in_channels == 15 * 16 and b.unet.conv_out.out_channels == 3 * 16
+    color, ident = torch.rand(1, 3, 3, 256, 256), torch.rand(1, 3, 256, 256)
+    nrm = torch.rand(1, 3, 3, 256, 256)
+    z, cond = b.encode(color, ident), b.condition(ident, ident, nrm)
+    assert z.shape == (1, 3, 3, 128, 128) and cond.shape == (1, 3, 12, 128, 128)
+    sigma = torch.tensor([0.5])
+    assert torch.allclose(b.velocity(z, sigma, cond), z / 0.5)  # zero-initialised: x̂0 = 0
+    torch.nn.init.normal_(b.unet.conv_out.weight, std=0.1)
+    v = b.velocity(z, sigma, cond)
+    assert v.shape == z.shape and torch.isfinite(v).all()
+    v.square().mean().backward()
+    assert all(p.grad is not None for p in b.parameters())
+    assert b.unet.conv_in.weight.grad.abs().sum() > 0 and b.unet.conv_out.weight.grad.abs().sum() > 0
+    # The condition enters texel by texel: two bumps inside one 4×4 patch act differently
+    # (a 32² net would see only the patch's mean).
+    def bumped(y: int, x: int) -> torch.Tensor:
+        c = cond.clone()
+        c[0, :, 6:9, y, x] += 1.0
+        return b.velocity(z, sigma, c).detach()
+
+    assert (bumped(61, 61) - bumped(62, 62)).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="4·patch = 16"):
+        build_backbone("tiny", {**TINY, "resolution": 120, "patch": 4})
+    # Unset, the patch keeps the UNet at 32² (64² → 2, the default before; 256² → 8).
+    assert [build_backbone("tiny", {"resolution": r, "channels": [8, 16, 32]}).patch for r in (32, 64, 128, 256)] \
+        == [1, 2, 4, 8]
+
+
+def test_decode_feeds_the_decoder_the_generated_residual_itself():
+    """A 128² residual decoded onto a 256² identity and downsampled to a 128² GGD's input
+    (what dynamize does) is the residual itself — a plain bilinear upsample would hand the
+    decoder a blurred one (a checkerboard at a quarter of its amplitude)."""
+    from types import SimpleNamespace
+
+    from avatardyn_models.dtg.backbones.tiny import resize_texture, upsample_residual
+    from avatardyn_models.dynamize.animate import decoder_inputs
+    from avatardyn_models.ggd.data import downsample_texture
+
+    b = build_backbone("tiny", {**TINY, "resolution": 128, "patch": 4})
+    z = torch.randn(1, 2, 3, 128, 128, generator=torch.Generator().manual_seed(0))
+    texture = torch.cat([torch.rand(3, 256, 256), torch.nn.functional.normalize(torch.randn(3, 256, 256), dim=0)])
+    identity = SimpleNamespace(texture=texture, valid=torch.ones(256, 256, dtype=torch.bool))
+    colors = b.decode(z, texture[None, :3])[0]
+    assert colors.shape == (2, 3, 256, 256)
+    seen = decoder_inputs("dynamic", colors, texture[3:].expand(2, -1, -1, -1), identity, 128)[:, :3]
+    residual = seen - downsample_texture(texture, identity.valid, 128)[:3]
+    assert torch.allclose(residual, 0.05 * z[0], atol=1e-5)
+    # Same resolution: no resampling at all.
+    ident128 = torch.rand(1, 3, 128, 128)
+    assert torch.equal(b.decode(z, ident128), ident128[:, None] + z * 0.05)
+    # The bilinear upsample this replaced: texel-scale detail blurred on its way to the decoder.
+    blurred = resize_texture(resize_texture(z[0] * 0.05, 256), 128)
+    assert (blurred - 0.05 * z[0]).abs().max() > 0.1
+    # An old 32² run's smooth residual on a 256² identity stays close to bilinear (no blocks).
+    yy, xx = torch.meshgrid(torch.linspace(0, 1, 32), torch.linspace(0, 1, 32), indexing="ij")
+    smooth = torch.sin(6 * xx + 3 * yy)[None, None]
+    assert (upsample_residual(smooth, 256) - resize_texture(smooth, 256)).abs().max() < 0.05
+    assert torch.allclose(resize_texture(upsample_residual(smooth, 256), 32), smooth, atol=1e-5)
+
+
+@pytest.mark.parametrize(("resolution", "patch", "learned"), [(128, 4, True), (32, 1, False)])
+def test_dtg_at_128_learns_and_generates_texel_scale_detail(resolution, patch, learned):
+    """A few training steps on a residual with a one-texel checkerboard at 128²: the 128²
+    patchified net generates it at full amplitude; the old 32² layout (bilinear-upsampled)
+    cannot represent it at all."""
+    from avatardyn_models.dtg.data import Batch
+    from avatardyn_models.dtg.sample import generate
+    from avatardyn_models.dtg.train import DTGConfig, step_loss
+
+    torch.manual_seed(0)
+    b = build_backbone("tiny", {**TINY, "resolution": resolution, "patch": patch, "latent_scale": 0.1})
+    R = 128
+    yy, xx = torch.meshgrid(torch.arange(R), torch.arange(R), indexing="ij")
+    checker = ((xx + yy) % 2 * 2 - 1).float()
+    ident = torch.full((1, 3, R, R), 0.5)
+    normals = torch.randn(1, 2, 3, R, R, generator=torch.Generator().manual_seed(1))
+    normals = torch.nn.functional.normalize(normals, dim=2)
+    color = (ident[:, None] + 0.1 * checker).expand(1, 2, 3, R, R)
+    batch = Batch(color, normals, ident, ident, torch.ones(1, R, R, dtype=torch.bool), torch.eye(3).expand(1, 2, 3, 3))
+    opt = torch.optim.Adam(b.parameters(), lr=1e-2)
+    generator, config = torch.Generator().manual_seed(0), DTGConfig(shared_noise=0.0)
+    for _ in range(15):
+        loss = step_loss(b, batch, config, generator)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    video = generate(b.eval(), ident, ident, normals, steps=4)
+    assert video.shape == (1, 2, 3, R, R)
+    amplitude = float(((video - ident[:, None]) * checker).mean() / 0.1)
+    if learned:
+        assert 0.5 < amplitude < 1.5
+    else:
+        assert abs(amplitude) < 0.05
+
+
 def test_world_normals_enter_the_tiny_condition():
     from avatardyn_models.dtg.conditioning import light_frame_normals
 
@@ -336,6 +435,44 @@ def test_data_sources_and_training_resume(synth_test_capture, anny_body, tmp_pat
     assert [x["step"] for x in lines] == list(range(1, 9))
     model, config = load_run(tmp_path / "resumed")
     assert config.steps == 8 and model.config()["resolution"] == 16
+
+
+def test_resuming_a_run_of_another_configuration_is_refused_and_keeps_it(synth_test_capture, anny_body,
+                                                                          tmp_path):
+    """An old demo's interrupted 16² run, re-run at the new layout: a DynaError naming the
+    change, and the old run's files stay as they were (config.json is not overwritten)."""
+    from avatardyn_models.dtg.train import DTGConfig, load_run, train_dtg
+
+    common = dict(window=3, batch=1, steps=4, warmup=1, sample_every=0, checkpoint_every=1)
+    run = tmp_path / "run"
+    train_dtg([synth_test_capture], run, DTGConfig(backbone_config=dict(TINY), **common), body=anny_body, until=1)
+    before = {f.name: f.read_bytes() for f in run.iterdir()}
+    new = DTGConfig(backbone_config={**TINY, "resolution": 32, "patch": 2}, **common)
+    with pytest.raises(DynaError, match="resolution 16 → 32, patch 1 → 2.*new --out"):
+        train_dtg([synth_test_capture], run, new, body=anny_body)
+    assert {f.name: f.read_bytes() for f in run.iterdir()} == before
+    assert load_run(run)[0].config()["resolution"] == 16
+
+
+def test_a_run_of_the_old_32_demo_layout_still_loads_and_decodes_to_the_texture(tmp_path):
+    """The demo's DTG before it moved to the decoder's 128²: 32², patch 1."""
+    from dataclasses import asdict
+
+    from safetensors.torch import save_file
+
+    from avatardyn_models.dtg.sample import generate
+    from avatardyn_models.dtg.train import DTGConfig, load_run
+
+    old = build_backbone("tiny", {**TINY, "resolution": 32, "patch": 1})
+    torch.nn.init.normal_(old.unet.conv_out.weight, std=0.1)
+    (tmp_path / "config.json").write_text(json.dumps(asdict(DTGConfig(backbone_config=old.config()))))
+    save_file({k: v.contiguous() for k, v in old.state_dict().items()}, str(tmp_path / "ema.safetensors"))
+    model, _ = load_run(tmp_path)
+    assert (model.resolution, model.patch) == (32, 1)
+    ident, nrm = torch.rand(1, 3, 256, 256), torch.rand(1, 2, 3, 256, 256)
+    video = generate(model, ident, ident, nrm, steps=2)
+    assert video.shape == (1, 2, 3, 256, 256)
+    assert torch.equal(video, generate(old, ident, ident, nrm, steps=2))
 
 
 def test_load_run_of_a_run_from_before_world_normals_and_sample_prediction(tmp_path):

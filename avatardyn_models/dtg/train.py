@@ -190,6 +190,22 @@ def _load_checkpoint(path: Path) -> dict:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
+def _resume_weights(run: Path, backbone: Backbone, state: dict[str, torch.Tensor]) -> None:
+    """Load a checkpoint's weights to resume; DynaError when they do not fit the backbone
+    (the folder holds a run of another configuration, e.g. an older demo's 32² DTG)."""
+    try:
+        backbone.load_trainable_state_dict(state)
+    except RuntimeError as e:
+        saved = run / "config.json"
+        before = json.loads(saved.read_text(encoding="utf-8")) if saved.is_file() else {}
+        old = before.get("backbone_config", {})
+        changes = ", ".join(f"{k} {old[k]} → {v}" for k, v in backbone.config().items()
+                            if k in old and old[k] != v)
+        raise DynaError(f"the checkpoint is of another {backbone.name} backbone "
+                        f"({changes or 'other weights'}); resuming it would mix two runs", path=run / "checkpoint.pt",
+                        fix="train into a new --out folder (or delete this one to start over)") from e
+
+
 def _save(run: Path, backbone: Backbone, ema: EMA, opt, step: int, sampler: WindowSampler,
           generator: torch.Generator, info: DistInfo = DistInfo()) -> None:
     """Rank 0 writes (the generators are the same on every rank); all ranks wait for it."""
@@ -238,8 +254,6 @@ def train_dtg(data: list[str | Path], run: str | Path, config: DTGConfig, *, bod
     sequences = [load_sequence(p, body, working_resolution(config)) for p in data]
     backbone = build_from_config(config, sequences).to(info.device)
     backbone.check_frames(config.window)
-    if info.is_main:
-        write_json(run / "config.json", asdict(config))
     params = [p for p in backbone.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
     sampler = WindowSampler(sequences, config.window, jitter=config.jitter, seed=config.seed)
@@ -248,12 +262,14 @@ def train_dtg(data: list[str | Path], run: str | Path, config: DTGConfig, *, bod
     step = 0
     if resume and (run / "checkpoint.pt").is_file():
         ckpt = _load_checkpoint(run / "checkpoint.pt")
-        backbone.load_trainable_state_dict(ckpt["model"])
+        _resume_weights(run, backbone, ckpt["model"])
         ema.shadow = ckpt["ema"]
         opt.load_state_dict(ckpt["optimizer"])
         step = int(ckpt["step"])
         sampler.set_state(ckpt["sampler_rng"])
         generator.set_state(ckpt["noise_rng"])
+    if info.is_main:  # only now: a run of another configuration is refused, not overwritten
+        write_json(run / "config.json", asdict(config))
     velocity = wrap_ddp(Velocity(backbone), info)
     start, losses = time.perf_counter(), []
     backbone.train()

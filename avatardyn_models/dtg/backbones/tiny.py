@@ -1,13 +1,25 @@
 """`tiny`: a small spatio-temporal UNet that denoises the residual to the identity texture.
 
 Latents are the colour residual (texture − identity) area-downsampled to `resolution`
-(32–64²) and divided by `latent_scale` (about the data's residual std, so the flow sees
-unit-scale signal); `decode` upsamples the residual bilinearly to the identity's
-resolution and adds it back. The condition per frame is the downsampled identity colour,
-identity normal map and posed root-normalized normal map (9 channels), and with
-`world_normals` the posed normal map rotated back to the world frame (12 channels): the
-capture's lights are fixed in the world, so the residual's shading follows the world
-normal while the folds follow the root-frame pose (see `dtg.conditioning`).
+and divided by `latent_scale` (about the data's residual std per texel, so the flow sees
+unit-scale signal; pixel-unshuffling keeps that scale). `resolution` is meant to be the
+GGD's: at 32² a texel spans ~5 cm of body, too coarse for a 3–8 cm fold, so the demo
+generates at its decoder's 128² with `patch` 4 (the UNet still runs at 32², near the
+step cost: 0.61 s against 0.49 s on 2 shared cores). The pixel-shuffled output needs no
+full-resolution smoothing: after 120 demo steps its residual showed no seams at patch
+borders (texel steps across them 0.97× those inside, GT 0.99×) and no pattern repeating
+with the patch; a zero-initialised full-resolution 3×3 convolution after the shuffle
+only smoothed across the borders more than inside (0.85×), for 16 % more step time.
+`decode` adds the residual back to the identity at the identity's resolution; going up
+it uses the bilinear interpolant whose area averages are the generated residual itself
+(`upsample_residual`), so the GGD's area-downsampling of a 256² texture to its 128²
+hands it the DTG's own residual, texel for texel, not a blurred one.
+
+The condition per frame is the downsampled identity colour, identity normal map and posed
+root-normalized normal map (9 channels), and with `world_normals` the posed normal map
+rotated back to the world frame (12 channels): the capture's lights are fixed in the
+world, so the residual's shading follows the world normal while the folds follow the
+root-frame pose (see `dtg.conditioning`).
 
 With `prediction="sample"` (the default) the UNet predicts the clean latents x̂0 and the
 velocity is derived from them, v = (x_t − x̂0)/σ, trained with the velocity loss weighted
@@ -47,6 +59,29 @@ def resize_texture(x: torch.Tensor, size: int) -> torch.Tensor:
     if x.shape[-1] > size:
         return F.interpolate(x, size=(size, size), mode="area")
     return F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+
+
+def _area_of_bilinear(r: int, k: int) -> torch.Tensor:
+    """[r,r] M of one axis of "bilinear upsampling by k, then area-averaging by k" (float64):
+    column j is what that round trip makes of a unit texel j. Both steps are separable, so
+    on an [r,r] image X the round trip is M X Mᵀ."""
+    deltas = torch.eye(r, dtype=torch.float64)[:, None, None, :]
+    up = F.interpolate(deltas, size=(1, r * k), mode="bilinear", align_corners=False)
+    return F.avg_pool2d(up, (1, k))[:, 0, 0].T
+
+
+def upsample_residual(x: torch.Tensor, size: int) -> torch.Tensor:
+    """[N,C,r,r] → [N,C,size,size]: the bilinear interpolant whose area averages back to r
+    are x itself, when r divides size (a plain bilinear upsample blurs texel-scale detail:
+    area-averaged back, a checkerboard keeps a quarter of its amplitude). x is first
+    prefiltered by the round trip's inverse, S = M⁻¹ X M⁻ᵀ (`_area_of_bilinear`; its
+    eigenvalues lie in [½, 1], so the inverse is well conditioned). Going down, or to a
+    size r does not divide: `resize_texture`."""
+    r = x.shape[-1]
+    if size <= r or size % r:
+        return resize_texture(x, size)
+    inverse = torch.linalg.inv(_area_of_bilinear(r, size // r)).to(x)
+    return resize_texture(inverse @ x @ inverse.T, size)
 
 
 def _frames(x: torch.Tensor, size: int) -> torch.Tensor:
@@ -168,17 +203,20 @@ class TinyUNet(nn.Module):
 
 class TinyBackbone(Backbone):
     """The CPU backbone. resolution: latent texture size (divisible by 4·patch);
-    patch: pixel-unshuffle factor in front of the UNet; channels: the UNet's three widths;
+    patch: pixel-unshuffle factor in front of the UNet (None: resolution // 32, so the UNet
+    runs at 32² — its step cost — whatever the resolution); channels: the UNet's three widths;
     heads: temporal attention heads; latent_scale: residual units per latent unit;
     world_normals: also condition on the world-frame normal maps (+3 channels);
     prediction: "sample" (x̂0, see the module docstring) or "velocity"."""
 
     name = "tiny"
 
-    def __init__(self, resolution: int = 64, patch: int = 2, channels: tuple[int, int, int] = (32, 64, 128),
+    def __init__(self, resolution: int = 64, patch: int | None = None,
+                 channels: tuple[int, int, int] = (32, 64, 128),
                  heads: int = 4, latent_scale: float = 0.1, world_normals: bool = True,
                  prediction: str = "sample"):
         super().__init__()
+        patch = max(1, resolution // 32) if patch is None else patch
         if resolution % (4 * patch):
             raise ValueError(f"tiny backbone resolution {resolution} is not divisible by 4·patch = {4 * patch}")
         self.resolution, self.patch = int(resolution), int(patch)
@@ -202,8 +240,9 @@ class TinyBackbone(Backbone):
         return residual / self.latent_scale
 
     def decode(self, latents: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
-        residual = _frames(latents * self.latent_scale, identity.shape[-1])
-        return identity[:, None] + residual
+        B, T = latents.shape[:2]
+        residual = upsample_residual((latents * self.latent_scale).flatten(0, 1), identity.shape[-1])
+        return identity[:, None] + residual.unflatten(0, (B, T))
 
     def condition(self, identity: torch.Tensor, identity_normal: torch.Tensor,
                   normals: torch.Tensor, root_rotation: torch.Tensor | None = None) -> torch.Tensor:
