@@ -44,6 +44,8 @@ def report_stage(console: Console, name: str, report) -> None:
 FORCE_HELP = "Compute every unit again, even those already finished."
 WAIT_HELP = "If another process is running this stage on the dataset, wait for it instead of failing."
 EXECUTOR_HELP = "Where units run: local (process pool of --workers) or ray (a Ray cluster)."
+BODY_MODEL_PATH_HELP = ("SMPL-X model file (default: the one tracked with, if .npz; a .pkl must be "
+                        "given here).")
 ADDRESS_HELP = "Ray cluster address for --executor ray, e.g. auto or ray://head:10001 (default: a local cluster of --workers CPUs)."
 
 

@@ -9,6 +9,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from cli.common import BODY_MODEL_PATH_HELP
+
 
 def dynamize(
     avatar: Annotated[Path, typer.Option(help="Static avatar: a still multi-view capture or dataset "
@@ -40,6 +42,9 @@ def dynamize(
     head_replacement: Annotated[bool, typer.Option(help="Keep the static avatar's head Gaussians.")] = True,
     ply: Annotated[bool, typer.Option(help="Write per-frame .ply of ours and static LBS.")] = True,
     detector: Annotated[str, typer.Option(help="Keypoint detector of the identity fitting.")] = "mediapipe",
+    body: Annotated[str, typer.Option(help="Body model of the identity fitting and the models: "
+                                      "anny | smplx.")] = "anny",
+    body_model_path: Annotated[Path | None, typer.Option(help=BODY_MODEL_PATH_HELP)] = None,
     texture_resolution: Annotated[int, typer.Option(help="Identity texture resolution.")] = 256,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes of the identity fitting.")] = 1,
 ) -> None:
@@ -63,7 +68,9 @@ def dynamize(
         camera_names=names, camera_scale=camera_scale, orbit_size=orbit_size, frames=frames,
         motion_frames=motion_frames, steps=steps, window=window, overlap=overlap, seed=seed,
         lora_scale=lora_scale, head_replacement=head_replacement, ply=ply,
-        pipeline={"detector": detector, "texture_resolution": texture_resolution, "workers": workers})
+        pipeline={"detector": detector, "body": body,
+                  "body_model_path": None if body_model_path is None else str(body_model_path),
+                  "texture_resolution": texture_resolution, "workers": workers})
     console = Console()
     result = run_dynamize(config, console=Console(stderr=True))
     table = Table("method", "texture dynamics", "decoded colour dynamics", "decoded offset dynamics (mm)",

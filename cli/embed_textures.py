@@ -10,6 +10,7 @@ from rich.console import Console
 
 from cli.common import (
     ADDRESS_HELP,
+    BODY_MODEL_PATH_HELP,
     EXECUTOR_HELP,
     FORCE_HELP,
     WAIT_HELP,
@@ -29,6 +30,7 @@ def embed_textures(
     gt_path: Annotated[Path | None, typer.Option(
         help="The synthetic capture's gt/ folder for --body-source gt (default: the ingest "
         "source's gt/).")] = None,
+    body_model_path: Annotated[Path | None, typer.Option(help=BODY_MODEL_PATH_HELP)] = None,
     identity_frame: Annotated[int | None, typer.Option(
         help="Frame whose texture becomes textures/identity.exr (default: the first frame; "
         "the A-pose has no photos).")] = None,
@@ -68,6 +70,7 @@ def embed_textures(
     )
     with cli_executor(executor, address, workers) as units_on:
         result = run_embed_textures(ds, config, frames=parse_frames(frames, ds.frames),
+                                    body_model_path=body_model_path,
                                     workers=workers, executor=units_on, preview=preview,
                                     force=force, wait=wait)
     console = Console()

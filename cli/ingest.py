@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import ADDRESS_HELP, EXECUTOR_HELP, cli_executor
+from cli.common import ADDRESS_HELP, EXECUTOR_HELP, WAIT_HELP, cli_executor
 
 FORMATS_HELP = "easymocap, zju, colmap, actorshq, mvhumanpp, folders"
 
@@ -50,6 +50,7 @@ def ingest(
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a different dataset in DATASET.")] = False,
     follow_symlinks: Annotated[bool, typer.Option(
         "--follow-symlinks", help="Read files the capture links to outside its folder (refused otherwise).")] = False,
+    wait: Annotated[bool, typer.Option("--wait", help=WAIT_HELP)] = False,
 ) -> None:
     """Check a capture completely, then write images, masks and cameras into a dataset.
 
@@ -69,6 +70,7 @@ def ingest(
             image_format=image_format, masks=masks, background_dir=background, chroma_key=chroma_key,
             mask_threshold=mask_threshold, subject=subject, fps=fps, up_axis=up_axis,
             workers=workers, executor=units_on, overwrite=overwrite, follow_symlinks=follow_symlinks,
+            wait=wait,
         )
     console = Console()
     console.print(

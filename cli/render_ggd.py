@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from cli.common import parse_frames
+from cli.common import BODY_MODEL_PATH_HELP, parse_frames
 
 
 def render_ggd(
@@ -22,6 +22,7 @@ def render_ggd(
         help="Texture video folder (default DATASET/textures).")] = None,
     body_source: Annotated[str, typer.Option(help="auto | track | deform | gt.")] = "auto",
     gt_path: Annotated[Path | None, typer.Option(help="gt/ folder for --body-source gt.")] = None,
+    body_model_path: Annotated[Path | None, typer.Option(help=BODY_MODEL_PATH_HELP)] = None,
     scale: Annotated[float, typer.Option(min=0.05, max=4.0, help="Image size factor.")] = 1.0,
     white: Annotated[bool, typer.Option("--white", help="White background (default black).")] = False,
     video: Annotated[bool, typer.Option(help="Also write <camera>.mp4.")] = True,
@@ -39,7 +40,8 @@ def render_ggd(
     names = None if cameras is None else [c.strip() for c in cameras.split(",") if c.strip()]
     console = Console()
     result = run_render(run, dataset, out or run / "render", frames=chosen, cameras=names,
-                        textures=textures, body_source=body_source, gt_path=gt_path, scale=scale,
+                        textures=textures, body_source=body_source, gt_path=gt_path,
+                        body_model_path=body_model_path, scale=scale,
                         background=(1.0, 1.0, 1.0) if white else (0.0, 0.0, 0.0), video=video, ply=ply)
     console.print(f"render-ggd: {len(result.frames)} frames × {len(result.cameras)} cameras "
                   f"({result.seconds_per_frame:.2f} s/frame) → {result.out}")

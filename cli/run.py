@@ -22,6 +22,8 @@ def run(
     workers: int = typer.Option(1, help="Worker processes for per-frame stages."),
     executor: str = typer.Option("local", help=EXECUTOR_HELP),
     address: str = typer.Option(None, help=ADDRESS_HELP),
+    follow_symlinks: bool = typer.Option(False, "--follow-symlinks", help="Ingest: read files the capture "
+                                         "links to outside its folder (refused otherwise)."),
     force: list[str] = typer.Option([], "--force", help="Compute this stage again, even its finished units "
                                     "(repeatable): reconstruct | markers | track | deform | embed-textures."),
     wait: bool = typer.Option(False, "--wait", help=WAIT_HELP),
@@ -36,7 +38,7 @@ def run(
     options = PipelineOptions(format=format, detector=detector, body=body,
                               body_model_path=None if body_model_path is None else str(body_model_path),
                               texture_resolution=resolution, views=views, workers=workers,
-                              force=tuple(force), wait=wait)
+                              follow_symlinks=follow_symlinks, force=tuple(force), wait=wait)
     with cli_executor(executor, address, workers) as chosen:
         report = run_pipeline(source, dataset, options, console=console, executor=chosen)
     for stage, seconds in report.seconds.items():

@@ -9,6 +9,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from cli.common import BODY_MODEL_PATH_HELP
+
 train_app = typer.Typer(
     help="Train the models: ggd (texture → Gaussians decoder).",
     no_args_is_help=True,
@@ -61,6 +63,7 @@ def ggd(
     gt_path: Annotated[Path | None, typer.Option(
         help="The synthetic capture's gt/ folder for --body-source gt (default: the ingest "
         "source's gt/).")] = None,
+    body_model_path: Annotated[Path | None, typer.Option(help=BODY_MODEL_PATH_HELP)] = None,
     vgg19_weights: Annotated[Path | None, typer.Option(
         help="Local torchvision VGG19 state dict for the ID-MRF loss (without it the term is "
         "off; nothing is downloaded).")] = None,
@@ -87,7 +90,8 @@ def ggd(
         raise typer.BadParameter(f"{len(textures)} --textures for {len(data)} --data folders")
     weights_mix = _floats(mix, len(data), "--mix")
     sources = [GGDSource.open(ds, textures=textures[i] if textures else None, body_source=body_source,
-                              gt_path=gt_path, weight=weights_mix[i]) for i, ds in enumerate(data)]
+                              gt_path=gt_path, weight=weights_mix[i], body_model_path=body_model_path)
+               for i, ds in enumerate(data)]
     model_config = GGDConfig(resolution=resolution, base_channels=base_channels,
                              channel_mults=_ints(channel_mults),
                              input="static" if static_texture else "dynamic")

@@ -36,9 +36,12 @@ def dtg(
 
     Example:  dyna train dtg --data out/demo --backbone tiny --window 16 --steps 3000 --out runs/dtg
     """
+    from avatardyn_models.dtg.data import resolve_source
     from avatardyn_models.dtg.train import DTGConfig, train_dtg
     from dynahuman_tools.errors import DynaError
 
+    for source in data:  # before train_dtg makes the run folder: bad --data leaves no trace
+        resolve_source(source)
     cfg: dict = {}
     if resolution is not None:
         cfg["resolution"] = resolution

@@ -249,11 +249,11 @@ def train_dtg(data: list[str | Path], run: str | Path, config: DTGConfig, *, bod
 
     info = init_distributed(config.device)
     run = Path(run)
-    run.mkdir(parents=True, exist_ok=True)
     body = body or load_body_model("anny")
     sequences = [load_sequence(p, body, working_resolution(config)) for p in data]
     backbone = build_from_config(config, sequences).to(info.device)
     backbone.check_frames(config.window)
+    run.mkdir(parents=True, exist_ok=True)  # only once the data are known to be usable
     params = [p for p in backbone.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
     sampler = WindowSampler(sequences, config.window, jitter=config.jitter, seed=config.seed)

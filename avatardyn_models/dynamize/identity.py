@@ -59,14 +59,17 @@ class Identity:
         return int(self.texture.shape[-1])
 
 
-def load_identity(dataset: str | Path) -> Identity:
-    """Read the identity of a processed (tracked, deformed, embedded) dataset."""
+def load_identity(dataset: str | Path, body_model_path: str | Path | None = None) -> Identity:
+    """Read the identity of a processed (tracked, deformed, embedded) dataset.
+
+    `body_model_path`: the SMPL-X model file given in this run (default: the one tracked
+    with, if an .npz)."""
     ds = Dataset.open(dataset)
     folder = ds.root / "textures"
     if not (folder / INDEX).is_file():
         raise DynaError("the identity dataset has no texture video", path=folder / INDEX,
                         fix=f"run `dyna run {ds.root}` to finish its identity fitting")
-    seq = load_body_sequence(ds, "auto")
+    seq = load_body_sequence(ds, "auto", body_model_path=body_model_path)
     video = TextureVideo(folder, seq.body, layers=("color", "normal"))
     frame = _identity_frame(video, seq)
     row = seq.index(frame)
@@ -115,7 +118,7 @@ def fit_identity(avatar: str | Path, work: str | Path, *, options=None, console=
     avatar, work = Path(avatar), Path(work)
     options = options or PipelineOptions()
     if (avatar / DATASET_FILE).is_file() and (avatar / "textures" / INDEX).is_file():
-        return load_identity(avatar)
+        return load_identity(avatar, options.body_model_path)
     if avatar.is_dir():
         capture = avatar
     else:
@@ -132,4 +135,4 @@ def fit_identity(avatar: str | Path, work: str | Path, *, options=None, console=
         raise DynaError(f"identity fitting failed in stage {stage} ({len(failures)} unit(s); "
                         f"{unit}: {why})", path=dataset,
                         fix="check the avatar renders in the capture folder; fix and re-run")
-    return load_identity(dataset)
+    return load_identity(dataset, options.body_model_path)

@@ -189,6 +189,7 @@ def _check_inputs(config: DynamizeConfig) -> _Inputs:
     from .avatar import detect_avatar_kind
 
     options = _pipeline_options(config)
+    _check_reference(config)
     kind = detect_avatar_kind(config.avatar)
     body = load_body_model(options.body, options.body_model_path)
     ggd = _load_decoder(config.ggd, body, options.texture_resolution, "dynamic")
@@ -200,10 +201,25 @@ def _check_inputs(config: DynamizeConfig) -> _Inputs:
     cameras = None
     if config.cameras:
         cameras = load_render_cameras(config.cameras, config.camera_names, scale=config.camera_scale)
-    if config.reference and not config.cameras:
+    return _Inputs(body, motion, ggd, static, dtg, kind, cameras)
+
+
+def _check_reference(config: DynamizeConfig) -> None:
+    """The reference dataset, its texture video and the cameras it needs: rendered last, so
+    checked first, before any work or output."""
+    if not config.reference:
+        return
+    from avatardyn_models.ggd.data import textures_missing_error
+    from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.texture.video import INDEX
+
+    dataset = Dataset.open(config.reference)
+    folder = Path(config.reference_textures) if config.reference_textures else dataset.root / "textures"
+    if not (folder / INDEX).is_file():
+        raise textures_missing_error(dataset.root, folder)
+    if not config.cameras:
         raise DynaError("the reference method renders into given cameras", path=Path(config.reference),
                         fix="pass --cameras (e.g. the reference dataset itself)")
-    return _Inputs(body, motion, ggd, static, dtg, kind, cameras)
 
 
 def _load_decoder(run: str, body, texture_resolution: int, kind: str) -> GGDecoder:
@@ -399,7 +415,8 @@ def _render_reference(config: DynamizeConfig, frames: list[int], cams: dict) -> 
 
     render_ggd(config.ggd, config.reference, Path(config.out) / "renders" / "reference", frames=frames,
                cameras=list(cams), textures=config.reference_textures, body_source=config.reference_body,
-               scale=config.camera_scale, ply=False, backend=config.backend)
+               body_model_path=_pipeline_options(config).body_model_path, scale=config.camera_scale,
+               ply=False, backend=config.backend)
     return "reference"
 
 

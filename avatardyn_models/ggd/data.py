@@ -130,18 +130,20 @@ class GGDSource:
     @classmethod
     def open(cls, dataset: str | Path, *, textures: str | Path | None = None,
              body_source: str = "auto", gt_path: str | Path | None = None, weight: float = 1.0,
-             frames: list[int] | None = None, name: str | None = None) -> GGDSource:
+             frames: list[int] | None = None, name: str | None = None,
+             body_model_path: str | Path | None = None) -> GGDSource:
         """Open a dataset's texture video and posed bodies; DynaError naming what's missing.
 
         textures: the texture folder (default `<dataset>/textures`); body_source: auto |
         track | deform | gt (a synthetic capture's exact GT; `gt_path` = its `gt/` folder,
-        default the ingest source's).
+        default the ingest source's); body_model_path: the SMPL-X model file given in this
+        run (default: the one tracked with, if an .npz).
         """
         ds = Dataset.open(dataset)
         folder = Path(textures) if textures is not None else ds.root / "textures"
         if not (folder / INDEX).is_file():
             raise textures_missing_error(ds.root, folder)
-        seq = load_body_sequence(ds, body_source, gt_path)
+        seq = load_body_sequence(ds, body_source, gt_path, body_model_path)
         video = TextureVideo(folder, seq.body, layers=("color", "normal"))
         return cls(ds, video, seq, name=name or ds.root.name, weight=weight, frames=frames)
 

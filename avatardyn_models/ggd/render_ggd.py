@@ -59,18 +59,21 @@ def resolve_checkpoint(run: str | Path) -> Path:
 def render_ggd(run: str | Path, dataset: str | Path, out: str | Path, *,
                frames: list[int] | None = None, cameras: list[str] | None = None,
                textures: str | Path | None = None, body_source: str = "auto",
-               gt_path: str | Path | None = None, scale: float = 1.0,
+               gt_path: str | Path | None = None, body_model_path: str | Path | None = None,
+               scale: float = 1.0,
                background: tuple[float, float, float] = (0.0, 0.0, 0.0), video: bool = True,
                ply: bool = True, backend: str = "auto", progress=None) -> RenderGGDResult:
     """Decode and render `frames` × `cameras` of `dataset` with the decoder in `run`.
 
     The decoder's input follows its config ("dynamic": the frame's texture; "static": the
-    identity texture + the frame's normals). `progress(done, total)` is called per frame.
+    identity texture + the frame's normals). `body_model_path`: the SMPL-X model file given
+    in this run (default: the one tracked with, if an .npz). `progress(done, total)` is
+    called per frame.
     """
     checkpoint = resolve_checkpoint(run)
     model = GGDecoder.from_pretrained(checkpoint).eval()
     source = GGDSource.open(dataset, textures=textures, body_source=body_source, gt_path=gt_path,
-                            frames=frames)
+                            frames=frames, body_model_path=body_model_path)
     body = source.body
     check_config(model.config, {"topology_id": body.topology_id}, checkpoint / CONFIG_NAME)
     R = model.config.resolution

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from ..errors import DynaError
+from ..io import read_npz
 from .lbs import (
     axis_angle_to_matrix,
     blend_shapes,
@@ -66,6 +67,7 @@ _REQUIRED_KEYS = (
     "kintree_table",
     "f",
 )
+_GET_UV = "download the SMPL-X UV map (smplx_uv.obj) again from https://smpl-x.is.tue.mpg.de"
 _GET_SMPLX = (
     "download SMPL-X (free registration) from https://smpl-x.is.tue.mpg.de and pass the "
     "folder holding SMPLX_NEUTRAL.npz with --body smplx --body-model-path, or use --body anny "
@@ -92,8 +94,7 @@ def find_model_file(model_path: str | Path | None, gender: str = "neutral") -> P
 def read_model_file(path: Path) -> dict[str, np.ndarray]:
     """The arrays of an SMPL-X model file (`.npz` without pickles, or the official `.pkl`)."""
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
+        arrays = read_npz(path, fix=_GET_SMPLX)
     elif path.suffix == ".pkl":
         arrays = _read_official_pickle(path)
     else:
@@ -131,8 +132,10 @@ def read_uv(model_file: Path, arrays: dict[str, np.ndarray]) -> tuple[np.ndarray
         model_file.parent.parent / "smplx_uv.npz",
     ):
         if candidate.is_file():
-            with np.load(candidate, allow_pickle=False) as data:
-                return data["vt"], data["ft"]
+            uv = read_npz(candidate, fix=_GET_UV)
+            if {"vt", "ft"} - set(uv):
+                raise DynaError("a SMPL-X UV file needs arrays 'vt' and 'ft'", path=candidate, fix=_GET_UV)
+            return uv["vt"], uv["ft"]
     for candidate in (
         model_file.parent / "smplx_uv.obj",
         model_file.parent.parent / "smplx_uv.obj",

@@ -32,6 +32,7 @@ chart it belongs to.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,9 +42,11 @@ import numba
 import numpy as np
 import torch
 
-from dynahuman_tools.io import write_npz
+from dynahuman_tools.errors import DynaError
+from dynahuman_tools.io import read_npz, write_npz
 
 FORMAT_VERSION = 1
+log = logging.getLogger(__name__)
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -268,9 +271,14 @@ class TexelMap:
 
     @classmethod
     def _load_if_current(cls, path: Path, fingerprint: str) -> TexelMap | None:
+        """The cached map at `path`, or None (rebuilt by the caller) when it is missing,
+        damaged, of another format or of another topology: a cache is never fatal."""
+        if not path.is_file():
+            return None
         try:
             tmap = cls.load(path)
-        except (OSError, ValueError, KeyError):
+        except (DynaError, ValueError, KeyError) as e:
+            log.warning("texel map cache %s is unusable (%s); rebuilding it", path, e)
             return None
         return tmap if tmap.fingerprint == fingerprint else None
 
@@ -283,14 +291,15 @@ class TexelMap:
 
     @classmethod
     def load(cls, path: str | Path) -> TexelMap:
-        """Read a map written by :meth:`save`; ValueError if its format version differs."""
-        with np.load(path, allow_pickle=False) as z:
-            if int(z["format_version"]) != FORMAT_VERSION:
-                raise ValueError(f"{path}: texel map format {int(z['format_version'])}")
-            topology_id, fingerprint = (str(s) for s in z["meta"])
-            return cls(resolution=int(z["resolution"]), dilation=int(z["dilation"]),
-                       topology_id=topology_id, fingerprint=fingerprint,
-                       **{name: z[name] for name in _ARRAYS})
+        """Read a map written by :meth:`save`; ValueError if its format version differs,
+        KeyError if an array is missing, DynaError if the file is missing or damaged."""
+        z = read_npz(path, fix="delete it: the texel map is rebuilt when next needed")
+        if int(z["format_version"]) != FORMAT_VERSION:
+            raise ValueError(f"{path}: texel map format {int(z['format_version'])}")
+        topology_id, fingerprint = (str(s) for s in z["meta"])
+        return cls(resolution=int(z["resolution"]), dilation=int(z["dilation"]),
+                   topology_id=topology_id, fingerprint=fingerprint,
+                   **{name: z[name] for name in _ARRAYS})
 
     def interpolate(self, attr: ArrayLike) -> ArrayLike:
         """Per-vertex attributes as a texture image, zeros outside `valid`.

@@ -17,7 +17,7 @@ from dynahuman_tools.calib._files import IMAGE_SUFFIXES, ImageSizes, image_size,
 from dynahuman_tools.calib.validate import array_of_shape, validate_cameras
 from dynahuman_tools.camera import Camera
 from dynahuman_tools.errors import CalibrationError
-from dynahuman_tools.io import write_npz
+from dynahuman_tools.io import read_npz, write_npz
 
 
 def cameras_folder(path: str | Path) -> Path:
@@ -40,12 +40,8 @@ def read_mvhumanpp(path: str | Path, image_sizes: ImageSizes | None = None) -> d
 
 def _camera(file: Path, image_sizes: ImageSizes | None) -> Camera:
     name = file.parent.name
-    try:
-        with np.load(file, allow_pickle=False) as data:
-            arrays = {k: np.asarray(data[k]) for k in data.files}
-    except (ValueError, OSError) as e:
-        raise CalibrationError(f"not a readable .npz ({e})", path=file, camera=name,
-                               fix="re-export the camera file") from None
+    arrays = read_npz(file, fix=f"copy cameras/{name}/camera.npz again from the MVHumanNet++ download "
+                      "(or re-export it)", error=CalibrationError)
     for key in ("intrinsic", "extrinsic"):
         if key not in arrays:
             raise CalibrationError(f"missing key '{key}' (has {sorted(arrays)})", path=file,

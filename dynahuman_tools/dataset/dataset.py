@@ -38,6 +38,9 @@ from dynahuman_tools.io import TEMP_PREFIX, write_bytes, write_text
 MANIFEST = "dataset.json"
 CAMERAS = "cameras.json"
 LOCK = ".dataset.lock"
+#: The stage locks (`dynahuman_tools.run.lock`): kept when a dataset is replaced, as a
+#: lock file deleted while held would let the next process lock a new one beside it.
+STAGE_LOCKS = ".locks"
 CAMERA_ATOL = 1e-9
 _INGEST_FIX = "create the dataset with `dyna ingest` (see `dyna ingest --help`) or `dyna synth`"
 
@@ -110,39 +113,41 @@ class Dataset:
         If `root` already holds the same dataset (subject, fps, frames, up axis, source,
         cameras within 1e-9) it is opened as is, keeping its stage records, so re-running
         an ingest is harmless. A different dataset there is refused unless `overwrite`,
-        which deletes it first. A non-empty folder that is not a dataset is always refused.
+        which deletes it first (all but `.locks/`). A non-empty folder that is not a dataset
+        is always refused.
         """
         root = Path(root)
         manifest = _new_manifest(root, subject, fps, frames, cameras, source, up_axis)
+        existing = _same_dataset(root, manifest, cameras, overwrite)
+        if existing is not None:
+            return existing
         if (root / MANIFEST).exists():
-            _check_ours(root)
-            if not overwrite:
-                existing = _open_existing(root)
-                differences = existing._differences(manifest, cameras)
-                if not differences:
-                    return existing
-                raise DatasetError(
-                    f"the folder already holds a different dataset ({'; '.join(differences)})",
-                    path=root,
-                    fix="choose another output folder, or pass --overwrite to replace it",
-                )
             _clear_folder(root)
-        elif root.exists() and not root.is_dir():
-            raise DatasetError(
-                "exists and is not a folder", path=root, fix="choose another output folder"
-            )
-        elif root.exists() and _user_entries(root):
-            raise DatasetError(
-                f"the folder is not empty ({', '.join(_user_entries(root)[:3])}, ...) and is not a "
-                "dataset; refusing to mix the dataset with other files",
-                path=root,
-                fix="choose a new or empty output folder",
-            )
         root.mkdir(parents=True, exist_ok=True)
         write_cameras_json(cameras, root / CAMERAS)
         dataset = cls(root, manifest)
         dataset._write_manifest()
         return dataset
+
+    @classmethod
+    def check_new(
+        cls,
+        root: str | Path,
+        *,
+        subject: str,
+        fps: float,
+        frames: list[int],
+        cameras: dict[str, Camera],
+        source: dict,
+        up_axis: str,
+        overwrite: bool = False,
+    ) -> None:
+        """Raise what `create` would raise before writing (bad values, a folder that may not
+        receive a dataset, a different dataset there), touching nothing: for a caller that
+        locks the folder, which creates it, between these checks and `create`."""
+        root = Path(root)
+        manifest = _new_manifest(root, subject, fps, frames, cameras, source, up_axis)
+        _same_dataset(root, manifest, cameras, overwrite)
 
     @classmethod
     def open(cls, root: str | Path) -> Dataset:
@@ -695,6 +700,41 @@ def _new_manifest(root: Path, subject, fps, frames, cameras, source, up_axis) ->
     }
 
 
+def _same_dataset(root: Path, manifest: dict, cameras: dict[str, Camera], overwrite: bool) -> Dataset | None:
+    """The dataset already in `root` if it is the one `manifest` + `cameras` describe, None
+    if `create` is to write one (no dataset there, or `overwrite`); DatasetError for a
+    folder that may not receive it or a different dataset without `overwrite`."""
+    _check_destination(root)
+    if overwrite or not (root / MANIFEST).exists():
+        return None
+    existing = _open_existing(root)
+    differences = existing._differences(manifest, cameras)
+    if differences:
+        raise DatasetError(
+            f"the folder already holds a different dataset ({'; '.join(differences)})",
+            path=root,
+            fix="choose another output folder, or pass --overwrite to replace it",
+        )
+    return existing
+
+
+def _check_destination(root: Path) -> None:
+    """Raise unless `root` may receive a dataset: it does not exist, is empty (but for what
+    an interrupted `Dataset.create` or a stage lock leaves) or holds a dynahuman dataset
+    (`Dataset.create` then compares it with the new one)."""
+    if (root / MANIFEST).exists():
+        _check_ours(root)
+    elif root.exists() and not root.is_dir():
+        raise DatasetError("exists and is not a folder", path=root, fix="choose another output folder")
+    elif root.exists() and _user_entries(root):
+        raise DatasetError(
+            f"the folder is not empty ({', '.join(_user_entries(root)[:3])}, ...) and is not a "
+            "dataset; refusing to mix the dataset with other files",
+            path=root,
+            fix="choose a new or empty output folder",
+        )
+
+
 def _check_ours(root: Path) -> None:
     """Raise unless `root/dataset.json` is a dynahuman manifest: never delete others' data."""
     try:
@@ -722,6 +762,8 @@ def _open_existing(root: Path) -> Dataset:
 
 def _clear_folder(root: Path) -> None:
     for entry in root.iterdir():
+        if entry.name == STAGE_LOCKS:
+            continue
         if entry.is_dir() and not entry.is_symlink():
             shutil.rmtree(entry)
         else:
@@ -733,7 +775,7 @@ def _user_entries(root: Path) -> list[str]:
     return sorted(
         e.name
         for e in root.iterdir()
-        if e.name not in (CAMERAS, LOCK) and not e.name.startswith(TEMP_PREFIX)
+        if e.name not in (CAMERAS, LOCK, STAGE_LOCKS) and not e.name.startswith(TEMP_PREFIX)
     )
 
 

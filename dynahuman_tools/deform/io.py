@@ -24,11 +24,18 @@ import numpy as np
 
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
-from dynahuman_tools.io import write_npz
+from dynahuman_tools.io import read_npz, write_npz
 from dynahuman_tools.track.io import BODY_FILE, read_track_result
 
 CLOTH_FILE = "deform/cloth.npz"
 BODY_SOURCES = ("track", "gt")
+# The stage rewrites cloth.npz from its chunks on every run; a deleted chunk is recomputed
+# (a damaged one that kept its size would pass the stage's check and be kept).
+_CLOTH_REDO = "re-run `dyna deform DATASET` (it rewrites deform/cloth.npz)"
+_CHUNK_REDO = "delete this file and re-run `dyna deform DATASET` (the chunk is recomputed)"
+_GT_BODY_REDO = ("regenerate the capture with `dyna synth` (nothing else writes its gt/), "
+                 "or deform the tracked body: --body-source track")
+_GT_BODY_KEYS = {"body_model", "topology_id", "shape", "frames", "pose", "transl"}
 
 
 @dataclass
@@ -86,8 +93,10 @@ def read_body_motion(dataset: Dataset, source: str = "track") -> BodyMotion:
     path = Path(capture) / "gt" / "body.npz" if capture else dataset.root / "dataset.json"
     if not capture or not path.is_file():
         raise StageError("no ground-truth body for this dataset", path=path, fix=_BODY_FIX["gt"])
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = read_npz(path, fix=_GT_BODY_REDO, error=StageError)
+    if _GT_BODY_KEYS - set(arrays):
+        raise StageError(f"missing arrays {sorted(_GT_BODY_KEYS - set(arrays))}", path=path,
+                         fix=_GT_BODY_REDO)
     return BodyMotion(str(arrays["body_model"]), "", str(arrays["topology_id"]), arrays["shape"],
                       arrays["frames"].astype(np.int64), arrays["pose"], arrays["transl"], source, path)
 
@@ -111,8 +120,7 @@ def read_chunk(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise StageError("deform chunk missing although recorded as done", path=path,
                          fix="run `dyna deform` again (the missing chunk is recomputed)")
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    return read_npz(path, fix=_CHUNK_REDO, error=StageError)
 
 
 @dataclass
@@ -152,15 +160,14 @@ def write_cloth(path: Path, result: ClothResult) -> None:
 
 
 def read_cloth(path: str | Path) -> ClothResult:
-    """Read `deform/cloth.npz`; StageError naming the file if missing or incomplete."""
+    """Read `deform/cloth.npz`; StageError naming the file if missing, incomplete or damaged."""
     path = Path(path)
     if not path.is_file():
         raise StageError("no deformation result", path=path, fix="run `dyna deform DATASET` first")
-    with np.load(path, allow_pickle=False) as z:
-        missing = {"frames", "cloth", "hair", "topology_id"} - set(z.files)
-        if missing:
-            raise StageError(f"missing arrays {sorted(missing)}", path=path, fix="re-run `dyna deform DATASET`")
-        a = {k: z[k] for k in z.files}
+    a = read_npz(path, fix=_CLOTH_REDO, error=StageError)
+    missing = {"frames", "cloth", "hair", "topology_id"} - set(a)
+    if missing:
+        raise StageError(f"missing arrays {sorted(missing)}", path=path, fix=_CLOTH_REDO)
     text = {k: str(a.get(k, "")) for k in ("topology_id", "body_model", "body_model_path",
                                            "body_source", "body_file")}
     nan = np.full(len(a["frames"]), np.nan, np.float32)

@@ -42,11 +42,10 @@ from dynahuman_tools.deform.io import (
 )
 from dynahuman_tools.deform.laplacian import bilaplacian
 from dynahuman_tools.deform.plots import plot_surface_error
-from dynahuman_tools.errors import StageError
-from dynahuman_tools.io import write_npz
+from dynahuman_tools.errors import DynaError, StageError
+from dynahuman_tools.io import read_npz, write_npz
 from dynahuman_tools.overlay import write_overlays
 from dynahuman_tools.run import StageReport, run_stage, stage_lock
-from dynahuman_tools.run.outputs import damage
 from dynahuman_tools.track.io import read_scan
 
 log = logging.getLogger(__name__)
@@ -192,16 +191,31 @@ def _static_hair(dataset: Dataset, body: BodyModel, motion: BodyMotion, frame: i
     `force`), else fit and write it."""
     path = dataset.stage_dir(STAGE) / "hair.npz"
     key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
-    if not force and damage([path], None, dataset.root) is None:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["key"]) == key and z["hair"].shape == (body.num_vertices, 3):
-                return z["hair"]
+    cached = None if force else _cached_hair(path, key, body.num_vertices)
+    if cached is not None:
+        return cached
     scan = read_scan(dataset, frame, config.points_per_frame, config.seed)
     row = motion.rows([frame])[0]
     hair = fit_hair(body, motion.shape, motion.pose[row], motion.transl[row], scan,
                     bilaplacian(body.topology_id, body.faces, body.num_vertices), config)
     write_npz(path, hair=hair.astype(np.float32), frame=np.int64(frame), key=np.array(key))
     return hair
+
+
+def _cached_hair(path: Path, key: str, num_vertices: int) -> np.ndarray | None:
+    """The hair [V, 3] in `path` if it reads whole and was fitted with `key`, else None: the
+    file is a cache, so a missing, stale or damaged one is fitted again, never an error."""
+    if not path.is_file():
+        return None
+    try:
+        z = read_npz(path, fix="", keys={"key", "hair"})
+    except DynaError as e:
+        log.warning("%s; fitting the hair again", e)
+        return None
+    hair = z.get("hair")
+    if str(z.get("key", "")) == key and hair is not None and hair.shape == (num_vertices, 3):
+        return hair
+    return None
 
 
 def _blend(dataset, motion, body, frames, ranges, unit_fn: DeformChunk) -> ClothResult:

@@ -388,6 +388,7 @@ def ingest(
     video_chunk: int = VIDEO_CHUNK,
     overwrite: bool = False,
     follow_symlinks: bool = False,
+    wait: bool = False,
     progress: bool = True,
 ) -> Dataset:
     """Import the capture in `src` (layout `format`) into a dataset at `dataset_root`.
@@ -415,12 +416,14 @@ def ingest(
         overwrite: replace a different dataset already in `dataset_root`.
         follow_symlinks: read files the capture links to outside its folder (refused
             otherwise); linked files are counted in the source record (`symlinks`).
+        wait: for another process ingesting into `dataset_root` (the stage lock
+            `.locks/ingest.lock`), instead of failing.
     Returns:
         The dataset. Raises `IngestError` (or `CalibrationError`/`DatasetError`) naming
         the file and the fix; nothing is written unless every check passes. The dataset
         folder may be neither inside the capture nor around it.
     """
-    from dynahuman_tools.run import run_stage
+    from dynahuman_tools.run import run_stage, stage_lock
 
     _check_options(format, masks, image_format, jpeg_quality)
     checks.check_apart(src, dataset_root)
@@ -454,18 +457,21 @@ def ingest(
         # compare equal to its re-run.
         **({"symlinks": links} if links else {}),
     }
-    # Every check has passed: from here on, files are written.
-    dataset = Dataset.create(
-        dataset_root, subject=subject or Path(src).resolve().name,
-        fps=fps or capture.fps or DEFAULT_FPS, frames=chosen, cameras=written, source=source,
-        up_axis=up_axis or _up_axis(capture, written), overwrite=overwrite,
-    )
-    capture_key = (str(src), format, None if calib is None else str(calib))
-    _CAPTURES[capture_key] = capture
-    work = IngestWork(dataset, capture_key, jobs, spec, "." + image_format, jpeg_quality)
-    units = unit_names(capture, chosen_cams, chosen, video_chunk)
-    report = run_stage(dataset, STAGE, units, work, params=source, executor=executor,
-                       workers=workers, description=f"ingest {format}", progress=progress)
+    manifest = dict(subject=subject or Path(src).resolve().name, fps=fps or capture.fps or DEFAULT_FPS,
+                    frames=chosen, cameras=written, source=source,
+                    up_axis=up_axis or _up_axis(capture, written))
+    # The lock lives in the dataset folder and creates it: the folder and the manifest
+    # values are checked first, so a refused ingest leaves no folder behind.
+    Dataset.check_new(dataset_root, **manifest, overwrite=overwrite)
+    # Every check has passed: from here on, files are written, by one process at a time.
+    with stage_lock(Path(dataset_root), STAGE, wait=wait):
+        dataset = Dataset.create(dataset_root, **manifest, overwrite=overwrite)
+        capture_key = (str(src), format, None if calib is None else str(calib))
+        _CAPTURES[capture_key] = capture
+        work = IngestWork(dataset, capture_key, jobs, spec, "." + image_format, jpeg_quality)
+        units = unit_names(capture, chosen_cams, chosen, video_chunk)
+        report = run_stage(dataset, STAGE, units, work, params=source, executor=executor,
+                           workers=workers, description=f"ingest {format}", progress=progress)
     if report.failed:
         first = "; ".join(f"{u}: {r}" for u, r in sorted(report.failed.items())[:3])
         raise IngestError(

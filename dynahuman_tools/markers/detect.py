@@ -17,6 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from dynahuman_tools.errors import StageError
+from dynahuman_tools.io import read_npz
 from dynahuman_tools.markers.importers import EasyMocapJsonDetector, OpenPoseJsonDetector
 from dynahuman_tools.markers.layouts import (
     BLAZEPOSE33_TO_COCO17_FEET,
@@ -140,18 +141,19 @@ def read_gt_markers(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise StageError("GT markers file not found", path=path,
                          fix="--detector gt needs a synthetic capture (`dyna synth`); pass --gt PATH")
     layout = COCO17_FEET.name
-    with np.load(path, allow_pickle=False) as z:
-        if {"frames", "markers", "names"} <= set(z.files):
-            markers, names = z["markers"], z["names"]
-        elif {"frames", layout, f"{layout}_names"} <= set(z.files):
-            markers, names = z[layout], z[f"{layout}_names"]
-        else:
-            raise StageError(
-                f"holds {z.files}, neither '{layout}' + '{layout}_names' nor 'markers' + 'names'",
-                path=path, fix="write it with `dyna synth` (or `dyna markers`)",
-            )
-        frames = z["frames"].astype(np.int64)
-        markers = markers.astype(np.float32)
+    z = read_npz(path, fix="regenerate the capture with `dyna synth` (nothing else writes its "
+                 "gt/), or pass --gt PATH to a whole markers file", error=StageError)
+    if {"frames", "markers", "names"} <= set(z):
+        markers, names = z["markers"], z["names"]
+    elif {"frames", layout, f"{layout}_names"} <= set(z):
+        markers, names = z[layout], z[f"{layout}_names"]
+    else:
+        raise StageError(
+            f"holds {sorted(z)}, neither '{layout}' + '{layout}_names' nor 'markers' + 'names'",
+            path=path, fix="write it with `dyna synth` (or `dyna markers`)",
+        )
+    frames = z["frames"].astype(np.int64)
+    markers = markers.astype(np.float32)
     if markers.shape[-1] == 3:
         markers = np.concatenate([markers, np.ones_like(markers[..., :1])], -1)
     return frames, remap_keypoints(markers, mapping_by_name([str(n) for n in names], COCO17_FEET))

@@ -18,7 +18,7 @@ import numpy as np
 
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
-from dynahuman_tools.io import write_npz
+from dynahuman_tools.io import read_npz, write_npz
 from dynahuman_tools.markers.detect import Detector, make_detector
 from dynahuman_tools.markers.layouts import COCO17_FEET
 from dynahuman_tools.markers.overlay import draw_overlay
@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 
 STAGE = "markers"
 LAYOUT = COCO17_FEET
+# A deleted frame file is detected again; a damaged one that kept its size would pass the
+# stage's check of finished units and be kept.
+_KP2D_REDO = "delete this file and re-run `dyna markers DATASET` (the frame is detected again)"
 #: A camera is flagged when its median residual exceeds this multiple of the others' median
 #: (and `BAD_CAMERA_MIN_PX`, so noise-free residuals near 0 never trigger it).
 BAD_CAMERA_RATIO = 3.0
@@ -267,14 +270,14 @@ def _gather_keypoints(dataset: Dataset, frames: list[int], failed: dict[str, str
         if f"{frame:06d}" in failed:
             continue
         path = _kp2d_path(dataset, frame)
-        with np.load(path, allow_pickle=False) as z:
-            if [str(c) for c in z["cams"]] != names or str(z["layout"]) != LAYOUT.name:
-                raise StageError(
-                    f"written for cameras {list(z['cams'])} / layout {z['layout']}, the dataset "
-                    f"has {names} / {LAYOUT.name}", path=path,
-                    fix=f"delete {path.parent} and run `dyna markers` again",
-                )
-            kp[i] = z["kp"]
+        z = read_npz(path, fix=_KP2D_REDO, error=StageError)
+        if [str(c) for c in z.get("cams", [])] != names or str(z.get("layout")) != LAYOUT.name:
+            raise StageError(
+                f"written for cameras {list(z.get('cams', []))} / layout {z.get('layout')}, the "
+                f"dataset has {names} / {LAYOUT.name}", path=path,
+                fix=f"delete {path.parent} and run `dyna markers` again",
+            )
+        kp[i] = z["kp"]
     return kp
 
 

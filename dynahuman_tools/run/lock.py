@@ -5,6 +5,11 @@ a lock file left behind never blocks anyone. The holder writes its pid, host and
 time into the file only so that the process it blocks can say who is running. Locks are
 re-entrant within a process: a stage function holds its lock around several
 `run_stage` calls, which take it again.
+
+`ingest` locks a dataset that may not exist yet: it checks the folder may receive one
+(`Dataset.check_new`), then takes `<folder>/.locks/ingest.lock` (creating the folder)
+before `Dataset.create` writes anything; `Dataset.create` keeps `.locks/` when it replaces
+a dataset, so a held lock file is never deleted under its holder.
 """
 
 from __future__ import annotations
@@ -21,23 +26,26 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from dynahuman_tools.dataset import Dataset
+from dynahuman_tools.dataset.dataset import STAGE_LOCKS
 from dynahuman_tools.errors import StageError
 
-LOCK_DIR = ".locks"
+LOCK_DIR = STAGE_LOCKS
 log = logging.getLogger(__name__)
 
 #: resolved lock path → [file descriptor, depth] of the locks this process holds
 _held: dict[str, list[int]] = {}
 
 
-def lock_path(dataset: Dataset, stage: str) -> Path:
-    return dataset.root / LOCK_DIR / f"{stage}.lock"
+def lock_path(dataset: Dataset | Path, stage: str) -> Path:
+    root = dataset.root if isinstance(dataset, Dataset) else Path(dataset)
+    return root / LOCK_DIR / f"{stage}.lock"
 
 
 @contextlib.contextmanager
-def stage_lock(dataset: Dataset, stage: str, *, wait: bool = False) -> Iterator[Path]:
+def stage_lock(dataset: Dataset | Path, stage: str, *, wait: bool = False) -> Iterator[Path]:
     """Hold the lock of `stage` for the block; StageError naming the holder if another
-    process has it, or (`wait`) block until it is released."""
+    process has it, or (`wait`) block until it is released. `dataset`: a Dataset, or the
+    folder of one not created yet (the lock creates the folder)."""
     path = lock_path(dataset, stage)
     key = os.path.realpath(path)
     if key in _held:

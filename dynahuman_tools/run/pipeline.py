@@ -31,6 +31,7 @@ class PipelineOptions:
     texture_resolution: int = 256
     views: int = 32
     workers: int = 1
+    follow_symlinks: bool = False  # ingest: read files the capture links to outside its folder
     force: tuple[str, ...] = ()  # stages (names of STAGES after ingest) to compute again
     wait: bool = False  # for another process running a stage, instead of failing
 
@@ -76,7 +77,7 @@ def _stage_calls(options: PipelineOptions, executor) -> dict[str, Callable[[Data
         "deform": lambda ds: run_deform(ds, body_model_path=body_path, **run("deform")),
         "embed-textures": lambda ds: run_embed_textures(
             ds, EmbedConfig(resolution=options.texture_resolution, views=options.views),
-            **run("embed-textures"),
+            body_model_path=body_path, **run("embed-textures"),
         ),
     }
 
@@ -116,7 +117,8 @@ def run_pipeline(
     root = source if is_dataset else Path(dataset)
     report = PipelineReport(dataset=root)
     calls = {} if is_dataset else {"ingest": lambda _: ingest(
-        source, root, format=options.format, workers=options.workers, executor=executor)}
+        source, root, format=options.format, workers=options.workers, executor=executor,
+        follow_symlinks=options.follow_symlinks, wait=options.wait)}
     calls.update(_stage_calls(options, executor))
     for index, name in enumerate(calls, start=1):
         console.rule(f"[bold]{index}/{len(calls)} {name}")

@@ -22,11 +22,16 @@ import torch
 from dynahuman_tools.body import BodyModel, load_body_model
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
+from dynahuman_tools.io import read_npz
 
 BODY_FILE = "track/body.npz"
 CLOTH_FILE = "deform/cloth.npz"
 SOURCES = ("auto", "track", "deform", "gt")
 POSE_BATCH = 16
+_CLOTH_REDO = "re-run `dyna deform DATASET` (it rewrites deform/cloth.npz)"
+_GT_FIX = "point --gt-path at the gt/ folder of a `dyna synth` capture"
+_GT_REDO = ("regenerate the capture with `dyna synth` (nothing else writes its gt/), or point "
+            "--gt-path at a whole gt/ folder")
 
 
 @dataclass
@@ -126,10 +131,14 @@ def gt_folder(dataset: Dataset, gt_path: str | Path | None = None) -> Path:
     return Path(source) / "gt"
 
 
-def load_body_sequence(dataset: Dataset, source: str = "auto",
-                       gt_path: str | Path | None = None) -> BodySequence:
+def load_body_sequence(dataset: Dataset, source: str = "auto", gt_path: str | Path | None = None,
+                       body_model_path: str | Path | None = None) -> BodySequence:
     """Read the body parameters of `source` (see the module docstring); StageError naming
-    the missing file and the command that writes it."""
+    the missing file and the command that writes it.
+
+    `body_model_path`: the SMPL-X model file given in this run (it may be the official
+    `.pkl`); without it, the one `track/body.npz` records (an `.npz` only).
+    """
     source = resolve_source(dataset, source)
     if source == "gt":
         folder = gt_folder(dataset, gt_path)
@@ -138,12 +147,13 @@ def load_body_sequence(dataset: Dataset, source: str = "auto",
 
     track_path = dataset.root / BODY_FILE
     track = read_track_result(track_path)
-    body = load_body_model(track.body_model, recorded_path=track.body_model_path, recorded_in=track_path)
+    body = load_body_model(track.body_model, body_model_path, recorded_path=track.body_model_path,
+                           recorded_in=track_path)
     seq = BodySequence("track", track_path, body, np.asarray(track.frames), track.shape,
                        track.pose, track.transl)
     if source == "deform":
         cloth_path = dataset.root / CLOTH_FILE
-        arrays = _load(cloth_path, ("cloth", "frames"), "run `dyna deform DATASET` first")
+        arrays = _load(cloth_path, ("cloth", "frames"), "run `dyna deform DATASET` first", _CLOTH_REDO)
         seq.source, seq.cloth = "deform", arrays["cloth"]
         seq.cloth_frames, seq.cloth_path = arrays["frames"], cloth_path
         seq.static = arrays.get("hair")
@@ -170,23 +180,24 @@ def posed_vertices(dataset: Dataset, frame: int, *, source: str = "auto",
     return seq.posed(frame)
 
 
-def _load(path: Path, required: tuple[str, ...], fix: str) -> dict[str, np.ndarray]:
+def _load(path: Path, required: tuple[str, ...], fix: str, redo: str) -> dict[str, np.ndarray]:
+    """The arrays of `path`; StageError with `fix` when it is missing, `redo` when it is
+    damaged or lacks one of `required`."""
     if not path.is_file():
         raise StageError("file not found", path=path, fix=fix)
-    with np.load(path, allow_pickle=False) as z:
-        missing = sorted(set(required) - set(z.files))
-        if missing:
-            raise StageError(f"missing arrays {missing}", path=path, fix=fix)
-        return {k: z[k] for k in z.files}
+    arrays = read_npz(path, fix=redo, error=StageError)
+    missing = sorted(set(required) - set(arrays))
+    if missing:
+        raise StageError(f"missing arrays {missing}", path=path, fix=redo)
+    return arrays
 
 
 def _gt_sequence(body_path: Path, cloth_path: Path) -> BodySequence:
-    fix = "point --gt-path at the gt/ folder of a `dyna synth` capture"
-    arrays = _load(body_path, ("body_model", "shape", "pose", "transl", "frames"), fix)
-    cloth = _load(cloth_path, ("cloth", "frames"), fix)
+    arrays = _load(body_path, ("body_model", "shape", "pose", "transl", "frames"), _GT_FIX, _GT_REDO)
+    cloth = _load(cloth_path, ("cloth", "frames"), _GT_FIX, _GT_REDO)
     body = load_body_model(str(arrays["body_model"]))
     if "topology_id" in arrays and str(arrays["topology_id"]) != body.topology_id:
         raise StageError(f"GT topology '{arrays['topology_id']}' differs from the body model's "
-                         f"'{body.topology_id}'", path=body_path, fix=fix)
+                         f"'{body.topology_id}'", path=body_path, fix=_GT_FIX)
     return BodySequence("gt", body_path, body, arrays["frames"], arrays["shape"], arrays["pose"],
                         arrays["transl"], cloth["cloth"], None, cloth["frames"], cloth_path)

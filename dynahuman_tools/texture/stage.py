@@ -87,6 +87,7 @@ class EmbedFrame:
     config: EmbedConfig
     source: str
     cameras: list[str]
+    body_model_path: str | None = None
     _state: dict = field(default_factory=dict, repr=False)
 
     def __call__(self, unit: str) -> dict:
@@ -107,7 +108,8 @@ class EmbedFrame:
 
     def _prepare(self):
         if not self._state:
-            seq = load_body_sequence(self.dataset, self.source, self.config.gt_path)
+            seq = load_body_sequence(self.dataset, self.source, self.config.gt_path,
+                                     self.body_model_path)
             R = self.config.resolution
             self._state.update(
                 seq=seq, tmap=TexelMap.for_body(seq.body, R),
@@ -119,7 +121,7 @@ class EmbedFrame:
 
     def __getstate__(self):
         return {"dataset": self.dataset, "config": self.config, "source": self.source,
-                "cameras": self.cameras, "_state": {}}
+                "cameras": self.cameras, "body_model_path": self.body_model_path, "_state": {}}
 
 
 def run_embed_textures(
@@ -127,6 +129,7 @@ def run_embed_textures(
     config: EmbedConfig = EmbedConfig(),
     *,
     frames: list[int] | None = None,
+    body_model_path: str | Path | None = None,
     workers: int = 1,
     executor=None,
     preview: bool = False,
@@ -136,18 +139,20 @@ def run_embed_textures(
 ) -> EmbedResult:
     """Embed the texture video of `dataset` (see the module docstring).
 
-    `force`: embed frames already done again; `wait`: for another process running this
-    stage, instead of failing.
+    `body_model_path`: the SMPL-X model file given in this run (default: the one tracked
+    with, if an .npz); `force`: embed frames already done again; `wait`: for another
+    process running this stage, instead of failing.
     """
     _check_config(dataset, config)
     source = resolve_source(dataset, config.body_source)
-    seq = load_body_sequence(dataset, source, config.gt_path)  # fails early naming the file
+    model_path = None if body_model_path is None else str(body_model_path)
+    seq = load_body_sequence(dataset, source, config.gt_path, model_path)  # fails early naming the file
     frames = list(dataset.frames if frames is None else frames)
     names = dataset.camera_names
     cameras = [names[k] for k in select_views([dataset.cameras[n] for n in names], config.views)]
     folder = dataset.stage_dir(STAGE)
     tmap = TexelMap.for_body(seq.body, config.resolution)
-    unit = EmbedFrame(dataset, config, source, cameras)
+    unit = EmbedFrame(dataset, config, source, cameras, model_path)
     params = {**config.unit_params(source), "cameras": cameras}
     with stage_lock(dataset, STAGE, wait=wait):
         write_valid_mask(folder, tmap.valid)
