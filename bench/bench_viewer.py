@@ -6,7 +6,8 @@ standing still. Measures
 
 - stream bytes per Gaussian per frame (file size / N·F, static colour block included) and
   the quantisation error of the round trip (position mm, rotation deg, scale %),
-- `.ply` folder → stream conversion time per frame (10 frames written as INRIA .ply),
+- `.ply` folder → stream conversion time per frame (10 frames written as INRIA .ply; the
+  viewer's scale floor included, as `dyna view` converts),
 - in chromium on SwiftShader (CPU WebGL2, 960×720 unless --size): load time (navigation →
   first sorted frame drawn, the whole stream preloaded), draw time (one animation frame while paused),
   frame time (set a new frame → Spark has re-sorted and drawn it: several draws), JS decode
@@ -84,14 +85,15 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def conversion_seconds_per_frame(frames: stream.Frames, folder: Path, count: int = 10) -> float:
-    """Write `count` frames as `.ply`, time `stream.convert` on them, per frame."""
+    """Write `count` frames as `.ply`, time `stream.convert` on them (with the viewer's
+    scale floor), per frame."""
     ply = folder / "ply_convert"
     for f in range(count):
         write_ply(Gaussians(*(torch.from_numpy(np.ascontiguousarray(a)) for a in (
             frames.means[f], frames.quats[f], frames.scales[f], frames.rgba[f, :, 3],
             frames.rgba[f, :, :3]))), ply / f"{f:06d}.ply")
     t = time.perf_counter()
-    stream.convert(ply, folder / "convert.dstream")
+    stream.convert(ply, folder / "convert.dstream", scale_floor=stream.SCALE_FLOOR)
     return (time.perf_counter() - t) / count
 
 
@@ -99,7 +101,7 @@ def browser_timings(root: Path, repeats: int, size: tuple[int, int]) -> dict:
     """Load, frame and playback timings of the served viewer in headless chromium."""
     from browser import chromium_page
 
-    site = viewer_server.prepare_site(root)
+    site = viewer_server.prepare_site(root, cache_dir=root / "cache")
     server = viewer_server.make_server(site, port=0)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     url = f"http://127.0.0.1:{server.server_address[1]}/"
@@ -153,17 +155,18 @@ def main(argv: list[str] | None = None) -> dict:
     frames = skirt_sequence(args.gaussians, args.frames)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        path = root / "viewer" / "ours.dstream"
+        # prepare_site finds ply/ours (empty stand-ins) and reuses the stream written at
+        # their cache path, so the page loads the skirt sequence without 100 .ply files
+        (root / "ply" / "ours").mkdir(parents=True)
+        for f in range(args.frames):
+            (root / "ply" / "ours" / f"{f:06d}.ply").touch()
+        path = viewer_server.stream_cache_path(root / "ply" / "ours", root / "cache", "ours",
+                                               frames.fps)
         path.parent.mkdir()
         t = time.perf_counter()
         stream.write_stream(frames, path)
         write_s = time.perf_counter() - t
         error = stream.quantisation_error(frames, stream.read_stream(path))
-        # prepare_site finds ply/ours and reuses the stream written above (it is newer)
-        (root / "ply" / "ours").mkdir(parents=True)
-        for f in range(args.frames):
-            (root / "ply" / "ours" / f"{f:06d}.ply").touch()
-        path.touch()
         res = {"gaussians": args.gaussians, "frames": args.frames,
                "stream_bytes": path.stat().st_size,
                "bytes_per_gaussian_frame": stream.bytes_per_gaussian_frame(path),

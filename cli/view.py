@@ -21,6 +21,8 @@ def view(
 
     PATH is only read: its sequences are converted to streams cached in
     $AVATARDYN_CACHE/viewer/ (default ~/.cache/avatardyn/viewer/), which can be deleted.
+    For display, each Gaussian's scales along the surface are raised to at least 0.55 × the
+    spacing of its neighbours, so the surface shows closed however close you zoom.
 
     Example:  dyna view demo_out/dynamize --port 8000   (or: dyna view demo_out/dynamize --static-html avatar.html)
     """

@@ -12,7 +12,11 @@ For texel n on triangle f with barycentrics b (see `dynahuman_tools.body.texel_m
 - rotation  q = q_frame ⊗ q_pred: the texel's posed tangent frame (columns: the UV
   u-direction projected into the triangle's plane, n × t, the triangle normal) times the
   predicted local rotation.
-- scale     s = exp(log_scale) · footprint (the world edge length a texel covers).
+- scale     s = exp(log_scale) · footprint (the world edge length a texel covers). No
+  floor here: trained on renders where a texel is under a pixel, the decoder may make
+  s ≪ footprint, which gaps when seen larger; `dyna view` floors the scales along the
+  surface for display only (avatardyn_models/viewer/stream.py), so training renders and the
+  exported .ply stay the decoder's own.
 - opacity   sigmoid(logit); colour sigmoid(logit) RGB.
 """
 

@@ -6,11 +6,15 @@
     write_static_html(site, "avatar.html")     # one self-contained file, data embedded
 
 The page is `static/index.html` with the config JSON, the bundled `static/viewer.js`
-(built from `viewer/` by `make setup`) and, for static HTML, the streams as base64.
+(built from `viewer/` by `make setup`) and, for static HTML, the streams and video as
+base64 blocks, each followed by a call that moves the page's progress bar while it is
+parsed (`embedded_blocks`).
 
 Viewing never writes into the folder shown: streams are cached under `cache_root()`,
 `$AVATARDYN_CACHE/viewer/` (default `~/.cache/avatardyn/viewer/`), one folder per viewed
-folder (a hash of its resolved path), one file per sequence and content fingerprint.
+folder (a hash of its resolved path), one file per sequence and content fingerprint. They
+are converted with the viewer's scale floor (`stream.SCALE_FLOOR`: the Gaussians' scales
+along the surface ≥ 0.55 × their spacing, so the surface shows closed when zoomed in).
 """
 
 from __future__ import annotations
@@ -42,6 +46,9 @@ LOCAL_HOST_HEADER = re.compile(r"(127\.0\.0\.1|localhost|\[::1\])(:\d{1,5})?", r
 LABELS = {"ours": "ours (dynamized)", "static_lbs": "static avatar + LBS"}
 ORDER = ["ours", "static_lbs"]  # shown first, then compared against; other methods follow
 DEFAULT_FPS = 30.0
+# Raw bytes per embedded base64 block of a static page (a multiple of 3, so each block
+# decodes on its own): the page's progress bar moves once per block while it is parsed.
+EMBED_BLOCK_BYTES = 3 * 2**19
 
 
 @dataclass
@@ -96,18 +103,23 @@ def site_cache_dir(root: str | Path) -> Path:
     return cache_root() / key
 
 
-def cached_stream(ply_dir: Path, cache_dir: Path, name: str, fps: float) -> Path:
-    """`cache_dir/<name>-<fingerprint>.dstream`, converted from `ply_dir` unless present.
-
-    The fingerprint hashes the fps and every `.ply`'s name, size and mtime, so a changed,
-    added or removed frame gives a new stream (the older ones of `name` are deleted).
-    """
+def stream_cache_path(ply_dir: Path, cache_dir: Path, name: str, fps: float) -> Path:
+    """`cache_dir/<name>-<fingerprint>.dstream`: the fingerprint hashes the fps, the scale
+    floor and every `.ply`'s name, size and mtime, so a changed, added or removed frame (or
+    another floor) gives a new stream."""
     plys = streams.frame_plys(ply_dir)
-    fingerprint = hashlib.sha256(repr((fps, [(p.name, p.stat().st_size, p.stat().st_mtime_ns)
-                                             for p in plys])).encode()).hexdigest()[:16]
-    cache = cache_dir / f"{name}-{fingerprint}.dstream"
+    fingerprint = hashlib.sha256(repr((fps, streams.SCALE_FLOOR,
+                                       [(p.name, p.stat().st_size, p.stat().st_mtime_ns)
+                                        for p in plys])).encode()).hexdigest()[:16]
+    return cache_dir / f"{name}-{fingerprint}.dstream"
+
+
+def cached_stream(ply_dir: Path, cache_dir: Path, name: str, fps: float) -> Path:
+    """`stream_cache_path(...)`, converted from `ply_dir` with the viewer's scale floor
+    (`stream.SCALE_FLOOR`) unless present; the older streams of `name` are deleted."""
+    cache = stream_cache_path(ply_dir, cache_dir, name, fps)
     if not cache.is_file():
-        streams.convert(ply_dir, cache, fps)
+        streams.convert(ply_dir, cache, fps, scale_floor=streams.SCALE_FLOOR)
         for old in cache_dir.glob("*.dstream"):
             if old != cache and old.stem.rsplit("-", 1)[0] == name:
                 old.unlink(missing_ok=True)
@@ -141,11 +153,13 @@ def prepare_site(root: str | Path, cache_dir: str | Path | None = None,
     config = {
         "title": f"dyna view · {root.resolve().name}",
         "fps": fps,
-        "sequences": [{"name": n, "label": LABELS.get(n, n), "url": f"data/{n}.dstream"}
-                      for n in paths],
-        "video": "data/texture.mp4" if video else None,
+        "sequences": [{"name": n, "label": LABELS.get(n, n), "url": f"data/{n}.dstream",
+                       "bytes": p.stat().st_size} for n, p in paths.items()],
+        "video": {"url": "data/texture.mp4", "bytes": video.stat().st_size} if video else None,
         "views": camera_views(root / "cameras.json", box),
     }
+    config["bytes"] = sum(s["bytes"] for s in config["sequences"]) + (
+        config["video"]["bytes"] if video else 0)  # what the progress bar counts
     files = {f"/data/{n}.dstream": p for n, p in paths.items()}
     if video:
         files["/data/texture.mp4"] = video
@@ -154,7 +168,9 @@ def prepare_site(root: str | Path, cache_dir: str | Path | None = None,
 
 def camera_views(cameras_json: Path, box: np.ndarray) -> list[dict]:
     """Presets for the page: one per camera of `cameras_json` (when present), then a front
-    view framing `box` [2, 3]. Each: name, position, target, up, vertical fov (degrees)."""
+    view framing `box` [2, 3]. Each: name, position, target, up, vertical fov (degrees).
+    The page keeps each one's direction, up and fov and sets its distance itself: so that
+    the box of the whole sequence fits its 3D pane's aspect (viewer/src/main.js)."""
     center = box.mean(0)
     views = []
     if cameras_json.is_file():
@@ -197,26 +213,52 @@ def _fps(root: Path) -> float:
 
 
 def page_html(site: Site, *, embed: bool) -> str:
-    """The page: served (`embed=False`, data fetched from /data/) or self-contained."""
-    config = dict(site.config)
-    data_blocks = ""
+    """The page: served (`embed=False`, data fetched from /data/) or self-contained (the
+    streams and video as base64 blocks, see `embedded_config`; the bundle inlined)."""
     if embed:
-        config["sequences"] = [{**s, "url": None, "embed": f"stream-{s['name']}"}
-                               for s in config["sequences"]]
-        data_blocks = "\n".join(
-            f'<script id="stream-{name}" type="application/octet-stream">'
-            f"{base64.b64encode(path.read_bytes()).decode('ascii')}</script>"
-            for name, path in site.streams.items())
-        if site.video is not None:
-            config["video"] = "data:video/mp4;base64," + base64.b64encode(
-                site.video.read_bytes()).decode("ascii")
+        config, data_blocks = embedded_config(site)
         script = f"<script>{_inline_safe(require_bundle().read_text(encoding='utf-8'))}</script>"
     else:
+        config, data_blocks = site.config, ""
         script = '<script src="viewer.js"></script>'
     template = (STATIC / "index.html").read_text(encoding="utf-8")
     return (template.replace("{{TITLE}}", html.escape(config["title"]))
             .replace("{{CONFIG}}", _inline_safe(json.dumps(config)))
             .replace("{{DATA}}", data_blocks).replace("{{SCRIPT}}", script))
+
+
+def embedded_config(site: Site) -> tuple[dict, str]:
+    """The config of a self-contained page, whose streams and video point at their base64
+    blocks (`embedded_blocks`: ids `stream-<name>-<k>`, `video-<k>`), and those blocks."""
+    config = dict(site.config)
+    files = [(entry, f"stream-{entry['name']}", site.streams[entry["name"]])
+             for entry in config["sequences"]]
+    if site.video is not None:
+        files.append((config["video"], "video", site.video))
+    blocks, done, entries = [], 0, []
+    for entry, block_id, path in files:
+        data = path.read_bytes()
+        blocks += embedded_blocks(data, block_id, done)
+        done += len(data)
+        entries.append({**entry, "url": None, "embed": {
+            "id": block_id, "blocks": -(-len(data) // EMBED_BLOCK_BYTES), "block_bytes": EMBED_BLOCK_BYTES}})
+    config["sequences"] = entries[:len(config["sequences"])]
+    if site.video is not None:
+        config["video"] = entries[-1]
+    return config, "\n".join(blocks)
+
+
+def embedded_blocks(data: bytes, block_id: str, done: int) -> list[str]:
+    """`data` as `<script id="{block_id}-{k}" type="application/octet-stream">` base64 blocks
+    of `EMBED_BLOCK_BYTES`, each followed by `dynaProgress(bytes so far)` (`done`: the bytes
+    embedded before), which moves the progress bar while the page is parsed."""
+    blocks = []
+    for k, start in enumerate(range(0, len(data), EMBED_BLOCK_BYTES)):
+        chunk = data[start:start + EMBED_BLOCK_BYTES]
+        blocks.append(f'<script id="{block_id}-{k}" type="application/octet-stream">'
+                      f"{base64.b64encode(chunk).decode('ascii')}</script>"
+                      f"<script>dynaProgress({done + start + len(chunk)})</script>")
+    return blocks
 
 
 def write_static_html(site: Site, out: str | Path) -> Path:

@@ -24,10 +24,27 @@ File layout (little endian, every block 4-byte aligned):
 Quantisation error, worst case: centres extent/131070 per axis (0.015 mm on a 2 m box);
 rotations ≈ 1° (8-bit octahedral axis, π/255 angle steps); scales ±(ln_max − ln_min)/508
 in log space (±1.2 % for a 6-nepers range). `quantisation_error` measures it.
+
+Scale floor (`floor_tangent_scales`, applied by `dyna view`, recorded as the header's
+`scale_floor`): the decoder was trained on renders (192²) in which a texel covers less than
+a pixel, so it may give texel Gaussians tangential scales well below the texel spacing; in
+the viewer, where the body is ~3× larger, they show as dots with gaps ("chain mail"). Each
+Gaussian's two axes along the surface are raised to ≥ `SCALE_FLOOR` × the local spacing of
+the centres (a sum of Gaussians σ ≥ 0.5 × their spacing apart is nearly flat, so the
+surface closes at any zoom). It is done here, on the way to the screen, not in the decoder
+(`TexelGaussians`): there it would change the training renders and the exported `.ply`
+(renders, metrics) too. The stream only sees `.ply` files, not the texel map, so the
+spacing is measured on the centres themselves: texel Gaussians sit on the posed texel
+grid (+ the small offset δ), so the largest distance to the 4 nearest centres is the
+texel's longer edge on the posed surface (median 1.03–1.08 × `TexelMap.footprint`, the
+square root of its area, for Anny's texels at 128² and 256²; taking the longer edge
+closes the gaps of stretched texels, which the mean left as rings on the arms).
+Neighbours are picked in the first frame and measured in each frame.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
@@ -43,6 +60,11 @@ MAGIC = b"DYNSTRM1"
 FORMAT_VERSION = 1
 LN_SCALE_ZERO = -30.0  # Spark treats scales below e^-30 as exactly zero (byte 0)
 _BBOX_BYTES = 24
+SCALE_FLOOR = 0.55  # tangential scales ≥ this × the local spacing of the centres
+FLOOR_NEIGHBOURS = 8  # the 4 nearest give the spacing, all 8 the surface plane
+# A floor never grows an axis beyond this × the Gaussian's largest scale: an isolated
+# Gaussian (a floater, far from the others) stays small instead of becoming a blob.
+FLOOR_MAX_GROWTH = 4.0
 
 
 @dataclass
@@ -97,8 +119,9 @@ def read_frames(ply_dir: str | Path, fps: float = 30.0) -> Frames:
                   [int(p.stem) for p in files], float(fps))
 
 
-def write_stream(frames: Frames, path: str | Path) -> dict:
-    """Quantise `frames` and write them as a `.dstream` file, atomically; returns its header."""
+def write_stream(frames: Frames, path: str | Path, *, scale_floor: float | None = None) -> dict:
+    """Quantise `frames` and write them as a `.dstream` file, atomically; returns its header.
+    `scale_floor`: what `floor_tangent_scales` was applied with (recorded in the header)."""
     n_frames, n = frames.means.shape[:2]
     rgba_bytes = _unorm8(frames.rgba)
     dynamic_rgba = bool(np.any(rgba_bytes != rgba_bytes[:1]))
@@ -108,6 +131,7 @@ def write_stream(frames: Frames, path: str | Path) -> dict:
         "frames": [int(f) for f in frames.frames], "fps": float(frames.fps),
         "ln_scale_range": ln_range, "dynamic_rgba": dynamic_rgba,
         "frame_bytes": _BBOX_BYTES + (16 if dynamic_rgba else 12) * n,
+        "scale_floor": scale_floor,
     }
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(_header_bytes(header))
@@ -125,9 +149,78 @@ def write_stream(frames: Frames, path: str | Path) -> dict:
     return header
 
 
-def convert(ply_dir: str | Path, path: str | Path, fps: float = 30.0) -> dict:
-    """Folder of per-frame `.ply` → `.dstream` at `path`; returns the stream header."""
-    return write_stream(read_frames(ply_dir, fps), path)
+def convert(ply_dir: str | Path, path: str | Path, fps: float = 30.0, *,
+            scale_floor: float | None = None) -> dict:
+    """Folder of per-frame `.ply` → `.dstream` at `path`; returns the stream header.
+    With `scale_floor` (e.g. `SCALE_FLOOR`) the tangential scales are floored at that many
+    local spacings first (`floor_tangent_scales`); None keeps the scales as read."""
+    frames = read_frames(ply_dir, fps)
+    if scale_floor is not None:
+        frames = floor_tangent_scales(frames, scale_floor)
+    return write_stream(frames, path, scale_floor=scale_floor)
+
+
+def floor_tangent_scales(frames: Frames, ratio: float = SCALE_FLOOR) -> Frames:
+    """`frames` with each Gaussian's two axes along the surface raised to at least `ratio` ×
+    the local spacing of the centres in that frame (module doc), at most
+    `FLOOR_MAX_GROWTH` × its largest scale. Fewer Gaussians than `FLOOR_NEIGHBOURS` + 1 give
+    no surface to measure: returned as they are."""
+    if frames.means.shape[1] <= FLOOR_NEIGHBOURS:
+        return frames
+    ids = nearest_neighbours(frames.means[0], FLOOR_NEIGHBOURS)
+    normal = neighbour_normals(frames.means[0], ids)
+    tangential = np.arange(3) != normal_axes(frames.quats[0], frames.scales[0], normal)[:, None]
+    scales = frames.scales.copy()
+    for f in range(len(scales)):
+        spacing = neighbour_spacing(frames.means[f], ids)
+        floor = np.minimum(ratio * spacing, FLOOR_MAX_GROWTH * scales[f].max(1))[:, None]
+        scales[f] = np.where(tangential, np.maximum(scales[f], floor), scales[f])
+    return dataclasses.replace(frames, scales=scales)
+
+
+def normal_axes(quats: np.ndarray, scales: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """[N] which local axis (0, 1, 2) of each Gaussian is across the surface: its thinnest
+    when it is flat (thinnest < ½ the middle one: the decoder laid it on the surface),
+    else the one nearest the surface `normal` [N, 3]. Chosen once, in the first frame: the
+    Gaussians turn with the body."""
+    ordered = np.sort(scales, 1)
+    flat = ordered[:, 0] < 0.5 * ordered[:, 1]
+    nearest = np.abs(np.einsum("nij,ni->nj", quat_axes(quats), normal)).argmax(1)
+    return np.where(flat, scales.argmin(1), nearest)
+
+
+def nearest_neighbours(points: np.ndarray, k: int) -> np.ndarray:
+    """[N, k] indices of each point's k nearest other points, nearest first."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points).query(points, k + 1)[1][:, 1:]
+
+
+def neighbour_spacing(points: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """[N] largest distance of each of [N, 3] `points` to its first 4 neighbours of `ids`
+    [N, k ≥ 4]. For texel Gaussians: the texel's longer world edge (its grid neighbours
+    along both surface directions, for texels up to 2:1), so the floor closes the gap along
+    the coarser direction too."""
+    return np.linalg.norm(points[ids[:, :4]] - points[:, None], axis=-1).max(1)
+
+
+def neighbour_normals(points: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """[N, 3] unit normal of the least-squares plane through each point's neighbours `ids`."""
+    near = points[ids]
+    centred = near - near.mean(1, keepdims=True)
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
+    return vectors[:, :, 0]  # eigh sorts ascending: the direction they spread least along
+
+
+def quat_axes(quats: np.ndarray) -> np.ndarray:
+    """[N, 4] unit quaternions (w, x, y, z) → [N, 3, 3] rotation matrices (columns: the
+    Gaussians' local axes, scaled by scales[:, 0], [:, 1], [:, 2])."""
+    w, x, y, z = _unit(np.asarray(quats, np.float64)).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
 
 
 def read_header(data: bytes) -> tuple[dict, int]:

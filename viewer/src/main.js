@@ -11,9 +11,13 @@
  * float16 conversion of the centres. The renderer accumulates in `ExtSplats` (float32
  * centres, float16 log-scales) so the world transform adds no second quantisation.
  *
- * Config comes from `<script id="dyna-config" type="application/json">`; streams are
- * fetched (server) or embedded as base64 (`--static-html`). Tests drive the page through
- * `window.viewer` and wait for `window.viewerReady`.
+ * Config comes from `<script id="dyna-config" type="application/json">`; streams and the
+ * texture video are fetched (server) or embedded as base64 blocks (`--static-html`). A
+ * progress bar over the 3D pane counts their bytes: while a static page is still parsed
+ * (an inline `dynaProgress` call after each block), while a served page fetches them;
+ * it hides once the first frame is drawn. Camera presets keep their direction and field of
+ * view and are framed here, for this viewport, on the box of every frame of every sequence.
+ * Tests drive the page through `window.viewer` and wait for `window.viewerReady`.
  */
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
@@ -116,26 +120,93 @@ function base64Bytes(text) {
   return out;
 }
 
-/** Bytes of one sequence: embedded base64 (static HTML) or fetched with progress. */
-async function loadBytes(source, onProgress) {
+/** Resolves after the browser painted a frame (so a label set before it shows). */
+const afterPaint = () => new Promise((resolve) => requestAnimationFrame(() => setTimeout(resolve)));
+
+/**
+ * Bytes of one stream or the texture video (`source.bytes` long): embedded as base64
+ * blocks of `embed.block_bytes` bytes (static HTML; each decodes on its own) or fetched,
+ * calling `onBytes(n)` as each n bytes arrive.
+ */
+async function loadBytes(source, onBytes) {
   if (source.embed) {
-    const bytes = base64Bytes(document.getElementById(source.embed).textContent);
-    return bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength);
+    const { id, blocks, block_bytes: blockBytes } = source.embed;
+    const out = new Uint8Array(source.bytes);
+    for (let k = 0; k < blocks; k++) {
+      out.set(base64Bytes(document.getElementById(`${id}-${k}`).textContent), k * blockBytes);
+    }
+    return out.buffer;
   }
   const response = await fetch(source.url);
   if (!response.ok) throw new Error(`${source.url}: HTTP ${response.status}`);
-  const total = Number(response.headers.get("Content-Length")) || 0;
   const chunks = [];
-  let received = 0;
   const reader = response.body.getReader();
   for (;;) {
     const { done, value } = await reader.read();
     if (done) break;
     chunks.push(value);
-    received += value.length;
-    onProgress(received, total);
+    onBytes(value.length);
   }
   return new Blob(chunks).arrayBuffer();
+}
+
+/**
+ * The loading overlay over the 3D pane (`#loading`: a `<progress>` bar of the bytes of
+ * streams and video, and a label). Static HTML: the page's inline `dynaProgress` has
+ * filled it while the embedded blocks were parsed. Served: it counts the bytes fetched.
+ * Then it names the last steps and hides once the first frame is drawn.
+ */
+class Progress {
+  constructor(total) {
+    this.total = total;
+    this.done = 0;
+    this.bar = document.getElementById("progress");
+    this.label = document.getElementById("progress-text");
+    this.bar.max = Math.max(total, 1);
+  }
+
+  add(bytes) {
+    this.done += bytes;
+    this.bar.value = Math.min(this.done, this.total);
+    this.label.textContent = `loading ${(this.done / 1e6).toFixed(1)} / ${(this.total / 1e6).toFixed(1)} MB`;
+  }
+
+  /** A step after the bytes are in: the label says what runs (shown before it runs). */
+  async step(text) {
+    this.label.textContent = text;
+    await afterPaint();
+  }
+
+  finish() {
+    document.getElementById("loading").hidden = true;
+  }
+
+  fail(message) {
+    this.label.textContent = message;
+  }
+}
+
+/**
+ * Distance from the box's centre, along the view direction `dir` (unit, towards the
+ * scene), at which every corner of `box` lies inside a perspective view of vertical fov
+ * `fovDeg` and `aspect`, with `margin` (a fraction of the half-size) free on each side.
+ */
+function fitDistance(box, dir, up, fovDeg, aspect, margin = 0.12) {
+  const right = new THREE.Vector3().crossVectors(dir, up).normalize();
+  const trueUp = new THREE.Vector3().crossVectors(right, dir);
+  const ty = Math.tan(THREE.MathUtils.degToRad(fovDeg) / 2) * (1 - margin);
+  const tx = ty * aspect;
+  const centre = box.getCenter(new THREE.Vector3());
+  let distance = 0;
+  const d = new THREE.Vector3();
+  for (let c = 0; c < 8; c++) {
+    d.set(c & 1 ? box.max.x : box.min.x, c & 2 ? box.max.y : box.min.y, c & 4 ? box.max.z : box.min.z)
+      .sub(centre);
+    const depth = d.dot(dir); // ahead of the centre: seen from farther away
+    distance = Math.max(distance, Math.abs(d.dot(right)) / tx - depth, Math.abs(d.dot(trueUp)) / ty - depth,
+      0.05 - depth);
+  }
+  return distance;
 }
 
 const nextFrame = () => new Promise((resolve) => requestAnimationFrame(resolve));
@@ -157,17 +228,14 @@ class Viewer {
 
   async start() {
     const t0 = performance.now();
-    const status = this.el("status");
-    const sizes = {};
-    const buffers = await Promise.all(this.config.sequences.map((s) =>
-      loadBytes(s, (received, total) => {
-        sizes[s.name] = [received, total];
-        const r = Object.values(sizes).reduce((a, v) => a + v[0], 0);
-        const t = Object.values(sizes).reduce((a, v) => a + v[1], 0);
-        status.textContent = `loading ${(r / 1e6).toFixed(1)} / ${(t / 1e6).toFixed(1)} MB`;
-      })));
+    const { sequences, video } = this.config;
+    const sources = video ? [...sequences, video] : sequences;
+    this.progress = new Progress(this.config.bytes);
+    if (sequences[0].embed) await this.progress.step("decoding the embedded data");
+    const buffers = await Promise.all(sources.map((s) => loadBytes(s, (n) => this.progress.add(n))));
+    await this.progress.step("preparing the first frame");
     this.initScene();
-    this.config.sequences.forEach((s, k) => {
+    sequences.forEach((s, k) => {
       const seq = new SplatSequence(parseStream(buffers[k]));
       seq.mesh.visible = false;
       this.scene.add(seq.mesh);
@@ -175,13 +243,16 @@ class Viewer {
     });
     this.numFrames = Math.min(...Object.values(this.sequences).map((q) => q.stream.numFrames));
     this.frameIds = Object.values(this.sequences)[0].stream.header.frames;
-    this.setActive(this.config.sequences[0].name);
+    this.bounds = sequenceBounds(Object.values(this.sequences));
+    this.setActive(sequences[0].name);
     this.initControls();
-    await this.initVideo();
+    this.initVideo(video ? buffers[sequences.length] : null);
+    this.applyView(this.config.views[0]);
     this.renderer.setAnimationLoop((now) => this.tick(now));
     await this.settle();
     this.loadMs = performance.now() - t0;
-    status.textContent = `${this.active.stream.count.toLocaleString()} Gaussians · ${this.numFrames} frames`;
+    this.progress.finish();
+    this.el("status").textContent = `${this.active.stream.count.toLocaleString()} Gaussians · ${this.numFrames} frames`;
     this.playing = this.config.autoplay !== false;
     this.updateButtons();
   }
@@ -195,11 +266,8 @@ class Viewer {
     this.spark = new SparkRenderer({ renderer: this.renderer, accumExtSplats: true, minSortIntervalMs: 0 });
     this.scene.add(this.spark);
     this.camera = new THREE.PerspectiveCamera(40, 1, 0.01, 100);
-    this.orbit = new OrbitControls(this.camera, canvas);
-    this.orbit.enableDamping = false;
     this.resize();
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
-    this.applyView(this.config.views[0]);
   }
 
   resize() {
@@ -209,15 +277,46 @@ class Viewer {
     this.renderer.setSize(w, h, false);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
+    if (this.view) this.applyView(this.view); // a preset not moved since is framed anew
   }
 
+  /**
+   * Look along the preset's direction at the centre of the whole sequence's box, from the
+   * distance at which the box fits this viewport (its aspect: the pane beside the texture
+   * video), so every preset shows the body in every frame, whatever the window's shape.
+   */
   applyView(view) {
-    this.camera.up.fromArray(view.up);
-    this.camera.position.fromArray(view.position);
+    const up = new THREE.Vector3().fromArray(view.up).normalize();
+    if (!this.orbit || !this.camera.up.equals(up)) this.newOrbit(up);
+    const dir = new THREE.Vector3().fromArray(view.target).sub(new THREE.Vector3().fromArray(view.position))
+      .normalize();
+    const centre = this.bounds.getCenter(new THREE.Vector3());
+    const distance = fitDistance(this.bounds, dir, up, view.fov, this.camera.aspect);
     this.camera.fov = view.fov;
+    this.camera.near = Math.max(0.01 * distance, 1e-3);
+    this.camera.far = 100 * distance + 10;
     this.camera.updateProjectionMatrix();
-    this.orbit.target.fromArray(view.target);
+    this.camera.position.copy(centre).addScaledVector(dir, -distance);
+    this.orbit.target.copy(centre);
     this.orbit.update();
+    this.view = view;
+  }
+
+  /** OrbitControls orbit about `camera.up` as it was when they were made: remake them per up. */
+  newOrbit(up) {
+    this.orbit?.dispose();
+    this.camera.up.copy(up);
+    this.orbit = new OrbitControls(this.camera, this.el("view"));
+    this.orbit.enableDamping = false;
+    this.orbit.addEventListener("start", () => { this.view = null; });
+  }
+
+  /** Move the camera `factor` times closer to what it orbits (2: twice as large). */
+  zoom(factor) {
+    const offset = this.camera.position.clone().sub(this.orbit.target).divideScalar(factor);
+    this.camera.position.copy(this.orbit.target).add(offset);
+    this.orbit.update();
+    this.view = null;
   }
 
   initControls() {
@@ -246,14 +345,14 @@ class Viewer {
     });
   }
 
-  async initVideo() {
-    const video = this.el("texture");
-    if (!this.config.video) { this.el("side").hidden = true; return; }
-    this.el("side").hidden = false;
+  /** Show the texture video of `bytes` beside the avatar (none: the avatar takes the page). */
+  initVideo(bytes) {
+    this.el("side").hidden = !bytes;
+    if (!bytes) return;
     // A blob URL is seekable without HTTP range requests and is loaded before playback.
-    const response = await fetch(this.config.video);
-    video.src = URL.createObjectURL(await response.blob());
-    this.video = video;
+    this.video = this.el("texture");
+    this.video.src = URL.createObjectURL(new Blob([bytes], { type: "video/mp4" }));
+    this.resize(); // the pane got narrower
   }
 
   setActive(name) {
@@ -318,6 +417,19 @@ class Viewer {
   }
 }
 
+/** THREE.Box3 of every frame's box (of the Gaussians' centres) of every sequence. */
+function sequenceBounds(sequences) {
+  const bounds = new THREE.Box3();
+  for (const seq of sequences) {
+    for (let i = 0; i < seq.stream.numFrames; i++) {
+      const box = seq.stream.frame(i).box;
+      bounds.expandByPoint(new THREE.Vector3(box[0], box[1], box[2]));
+      bounds.expandByPoint(new THREE.Vector3(box[3], box[4], box[5]));
+    }
+  }
+  return bounds;
+}
+
 function publicApi(viewer) {
   return {
     numFrames: () => viewer.numFrames,
@@ -332,6 +444,21 @@ function publicApi(viewer) {
     },
     async show(name) {
       viewer.setActive(name);
+      await viewer.settle();
+    },
+    /** Pause, move the camera `factor` times closer; resolves once drawn. */
+    async zoom(factor) {
+      viewer.playing = false;
+      viewer.updateButtons();
+      viewer.zoom(factor);
+      await viewer.settle();
+    },
+    /** Pause, apply camera preset `index` (of `views`); resolves once drawn. */
+    async setView(index) {
+      viewer.playing = false;
+      viewer.updateButtons();
+      viewer.el("views").value = String(index);
+      viewer.applyView(viewer.config.views[index]);
       await viewer.settle();
     },
     play(speed = 1) { viewer.speed = speed; viewer.playing = true; viewer.frameTimes = []; viewer.updateButtons(); },
@@ -393,6 +520,7 @@ async function main() {
     window.viewerReady = true;
   } catch (err) {
     document.getElementById("status").textContent = `error: ${err.message}`;
+    viewer.progress?.fail(`error: ${err.message}`);
     window.viewerError = String(err.stack || err);
     throw err;
   }
