@@ -15,9 +15,12 @@ def synth(
     out: Annotated[Path, typer.Argument(help="Output capture folder (EasyMocap layout + gt/).")],
     preset_name: Annotated[str, typer.Option("--preset", help="demo | test | bench.")] = "demo",
     seed: Annotated[int | None, typer.Option(
-        help="Seed of cameras, backdrop and cloth (default 0).")] = None,
+        help="Seed of cameras and backdrop, and of subject and cloth unless given (default 0).")] = None,
     subject_seed: Annotated[int | None, typer.Option(
         help="Seed of the subject: body, garments, colours (default: --seed).")] = None,
+    cloth_seed: Annotated[int | None, typer.Option(
+        help="Seed of the hidden cloth state: fold phase, count, position (default: --seed); "
+        "another value gives other folds for the same body and motion.")] = None,
     motion: Annotated[str | None, typer.Option(
         help="Comma-separated motions played in order, from walk, jog, squat, arm_raise, "
         "wave, turn, jump, reach, stand (A-pose, still: an identity capture).")] = None,
@@ -34,7 +37,8 @@ def synth(
     """Render an Anny subject in procedural clothes moving in a camera dome.
 
     Writes intri.yml, extri.yml, images/<cam>/%06d.jpg, mask/<cam>/%06d.png and exact
-    ground truth in OUT/gt (pose, markers, cloth displacements, UV textures, meshes).
+    ground truth in OUT/gt (pose, markers, cloth displacements and state, UV textures with
+    the fold height, meshes).
     The same options give byte-identical files.
 
     Example:  dyna synth captures/synth01 --preset demo --seed 3 --motion walk,squat --preview
@@ -53,15 +57,16 @@ def synth(
     for name, value in (("--frames", frames), ("--cameras", cameras), ("--resolution", resolution)):
         if value is not None and value < 1:
             raise DynaError(f"{name} {value} must be at least 1", fix=f"pass a positive {name}")
-    config = preset(preset_name, seed=seed, subject_seed=subject_seed, motions=motions,
-                    frames=frames, cameras=cameras, resolution=resolution, distortion=distortion,
-                    preview=preview or None)
+    config = preset(preset_name, seed=seed, subject_seed=subject_seed, cloth_seed=cloth_seed,
+                    motions=motions, frames=frames, cameras=cameras, resolution=resolution,
+                    distortion=distortion, preview=preview or None)
     result = synthesize(out, config, progress=True)
     console = Console()
     console.print(
         f"wrote {len(result.cameras)} cameras × {len(result.frames)} frames to {result.out} "
         f"({result.subject.kind}, motions {', '.join(config.motions)}) in "
-        f"{result.total_seconds:.1f} s ({sum(result.render_seconds) / len(result.frames):.2f} s/frame render)"
+        f"{result.total_seconds:.1f} s ({sum(result.render_seconds) / len(result.frames):.2f} s/frame render); "
+        f"the subject spans {100 * result.height_fraction:.0f}% of the image height (median)"
     )
     if config.preview:
         console.print(f"contact sheet: {result.out / 'preview.png'}")

@@ -69,7 +69,7 @@ def test_layout_and_ground_truth_files(capture):
     assert index["color_space"] == "srgb" and index["frames"] == [0, 1, 2]
     for name in ("000000.exr", "identity.exr"):
         layers = read_exr(capture / "gt" / "textures" / name)
-        assert set(layers) == {"color", "normal", "albedo"}
+        assert set(layers) == {"color", "normal", "albedo", "height"}
         assert layers["color"].shape == (128, 128, 3)
     assert (capture / "preview.png").stat().st_size > 0
 
@@ -235,3 +235,22 @@ def test_every_motion_gives_a_finite_pose_with_feet_on_the_floor():
         out = _forward(body, pose, shape, np.repeat(rest_j[:1], 20, 0))
         height = out.vertices[..., 2].max(1).values - out.vertices[..., 2].min(1).values
         assert (height > 0.9).all(), name  # the body stays upright, never folds flat
+
+
+def test_ply_writer_writes_the_bytes_plyfile_writes():
+    import io
+
+    from plyfile import PlyElement
+
+    from dynahuman_tools.synth.capture import _ply_bytes
+
+    rng = np.random.default_rng(0)
+    vertices, faces = rng.normal(size=(50, 3)), rng.integers(0, 50, (80, 3))
+    v = np.empty(len(vertices), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    v["x"], v["y"], v["z"] = vertices.astype(np.float32).T
+    f = np.empty(len(faces), dtype=[("vertex_indices", "<i4", (3,))])
+    f["vertex_indices"] = faces
+    reference = io.BytesIO()
+    PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")],
+            text=False, byte_order="<").write(reference)
+    assert _ply_bytes(vertices, faces) == reference.getvalue()

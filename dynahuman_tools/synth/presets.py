@@ -1,11 +1,18 @@
 """Named configurations of `dyna synth`.
 
-- `demo`: 16 cameras on 3 rings, 60 frames at 30 fps (walk then reach), 384² (no SSAA:
-  the 2-minute budget; `ssaa=2` averages 4 samples per pixel in linear light),
-  256² GT textures, images textured from a 1024² albedo atlas — the toolkit's demo capture (budget: ≤ 2 min on 2 cores).
-- `test`: 4 cameras, 6 frames, 128², 128² textures and atlas, no SSAA — for tests (≤ 20 s).
+- `demo`: 16 cameras on 3 rings (2°, 14°, 26° elevation, 4.5–5.5 m away, zoomed in until
+  the whole motion fills the frame but for a 2% margin), 60 frames at 30 fps (walk then
+  reach), 384² with 2× supersampling (a tent filter over 4× the samples, in linear light),
+  256² GT textures, folds shaded and images textured from a 1024² atlas — the toolkit's
+  demo capture (budget: ≤ 90 s on 2 cores).
+- `test`: 4 cameras, 6 frames, 128², 128² textures and atlas — for tests (≤ 20 s). Its
+  cameras keep `dome_cameras`' loose box framing (2.6–3.4 m, 40–52° field of view, the
+  subject at ~70% of the height), which the pipeline's tests were tuned on.
 - `bench`: the demo's cameras and resolution over 24 frames of jog → wave (fast motion,
   the dynamics' lag is visible) — what `bench/bench_synth.py` times.
+
+`cloth_seed` (default: `seed`) draws the hidden cloth state alone: another value changes
+the folds and nothing else (body, motion, cameras, backdrops).
 """
 
 from __future__ import annotations
@@ -24,17 +31,29 @@ class SynthConfig:
     motions: tuple[str, ...] = ("walk", "reach")
     texture_resolution: int = 256
     atlas_resolution: int = 1024
-    ssaa: int = 1
+    ssaa: int = 2  # samples per pixel side; a power of two keeps masks the exact 1× silhouette
     distortion: bool = False
     jpeg_quality: int = 95
     seed: int = 0
     subject_seed: int | None = None
+    cloth_seed: int | None = None
+    # Framing: cameras `camera_distance` m away on rings at `ring_elevations` degrees zoom
+    # in until the motion is `framing_margin` of the image from every border (None: the
+    # loose box framing of `dome_cameras`).
+    framing_margin: float | None = 0.02
+    camera_distance: tuple[float, float] = (4.5, 5.5)
+    ring_elevations: tuple[float, ...] = (2.0, 14.0, 26.0)
     preview: bool = False
     marker_layouts: tuple[str, ...] = field(default=("coco17_feet",))
 
     @property
     def subject(self) -> int:
         return self.seed if self.subject_seed is None else self.subject_seed
+
+    @property
+    def cloth(self) -> int:
+        """Seed of the hidden cloth state (fold phase, count, position): `cloth_seed`, else `seed`."""
+        return self.seed if self.cloth_seed is None else self.cloth_seed
 
     def to_dict(self) -> dict:
         return {
@@ -43,7 +62,9 @@ class SynthConfig:
             "texture_resolution": self.texture_resolution,
             "atlas_resolution": self.atlas_resolution, "ssaa": self.ssaa,
             "distortion": self.distortion, "jpeg_quality": self.jpeg_quality,
-            "seed": self.seed, "subject_seed": self.subject,
+            "seed": self.seed, "subject_seed": self.subject, "cloth_seed": self.cloth,
+            "framing_margin": self.framing_margin, "camera_distance": list(self.camera_distance),
+            "ring_elevations": list(self.ring_elevations),
             "marker_layouts": list(self.marker_layouts),
         }
 
@@ -51,8 +72,8 @@ class SynthConfig:
 PRESETS = {
     "demo": SynthConfig(),
     "test": SynthConfig(cameras=4, frames=6, resolution=128, texture_resolution=128,
-                        atlas_resolution=128, ssaa=1,
-                        motions=("walk",)),
+                        atlas_resolution=128, motions=("walk",), framing_margin=None,
+                        camera_distance=(2.6, 3.4), ring_elevations=(2.0, 22.0, 42.0)),
     "bench": SynthConfig(frames=24, motions=("jog", "wave")),
 }
 

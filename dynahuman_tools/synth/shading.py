@@ -1,9 +1,9 @@
 """Fixed studio lighting (Lambert + ambient), colour encoding and the backdrop.
 
-Colour pipeline: albedo is linear RGB; shaded radiance = albedo × shading(n), linear,
-clipped to [0, 1]; images and GT textures store its sRGB encoding (IEC 61966-2-1). The GT
-texture of a frame is therefore exactly the value an ideal texture embedding reads back
-from the (pre-JPEG) images.
+Colour pipeline: albedo is linear RGB; shaded radiance = albedo × lambert(n) × cavity
+(`synth.wrinkles`: n the wrinkled surface's normal), linear, clipped to [0, 1]; images and
+GT textures store its sRGB encoding (IEC 61966-2-1). The GT texture of a frame is
+therefore the value an ideal texture embedding reads back from the (pre-JPEG) images.
 """
 
 from __future__ import annotations
@@ -34,12 +34,6 @@ def lambert(normals: np.ndarray) -> np.ndarray:
 def normalize(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.where(n > 0, n, 1.0)
-
-
-def shade(albedo: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """[..., 3] linear albedo, [..., 3] (unnormalised) normals → [..., 3] linear radiance in
-    [0, 1], in the normals' float dtype."""
-    return np.clip(albedo * lambert(normalize(normals))[..., None], 0.0, 1.0).astype(normals.dtype)
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
