@@ -76,3 +76,18 @@ def synth_test_dataset(synth_test_capture, tmp_path_factory):
     root = tmp_path_factory.mktemp("synth_test_ds") / "dataset"
     ingest(synth_test_capture, root, format="easymocap")
     return root
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory):
+    """The whole demo at test sizes: two subjects, dyna run, three trainings, dynamize, eval,
+    report — run once per session (test_dynamize, test_report); tests must not modify it."""
+    import torch
+
+    from avatardyn_models.demo import run_demo
+
+    out = tmp_path_factory.mktemp("demo")
+    torch.set_num_threads(2)
+    report = run_demo(out, preset="test", detector="gt", workers=1)
+    assert not report.failed, report.failed
+    return report

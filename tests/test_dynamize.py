@@ -18,18 +18,6 @@ from dynahuman_tools.errors import DynaError
 METHODS = ["static_lbs", "static_texture", "ours", "reference"]
 
 
-@pytest.fixture(scope="module")
-def demo_run(tmp_path_factory):
-    """The whole demo at test sizes: two subjects, dyna run, three trainings, dynamize, eval, report."""
-    from avatardyn_models.demo import run_demo
-
-    out = tmp_path_factory.mktemp("demo")
-    torch.set_num_threads(2)
-    report = run_demo(out, preset="test", detector="gt", workers=1)
-    assert not report.failed, report.failed
-    return report
-
-
 def test_demo_writes_every_method_for_every_frame_and_camera(demo_run):
     out = demo_run.out / "dynamize"
     manifest = json.loads((out / "dynamize.json").read_text())
@@ -92,6 +80,9 @@ def test_demo_report_loads_in_chromium_with_every_image_and_video(demo_run):
                                timeout=30_000)
         broken = page.evaluate("[...document.images].filter(i => !i.complete || i.naturalWidth === 0).length")
         videos = page.evaluate("document.querySelectorAll('video').length")
+        closeups = page.evaluate(
+            "[...[...document.querySelectorAll('section')].find(s => s.querySelector('h2').textContent === "
+            "'Close-ups').querySelectorAll('video')].map(v => [v.readyState, v.videoWidth, v.duration])")
         text = page.inner_text("body")
         page.locator("iframe").scroll_into_view_if_needed()
         viewer = next(f for f in page.frames if f != page.main_frame)
@@ -100,6 +91,9 @@ def test_demo_report_loads_in_chromium_with_every_image_and_video(demo_run):
         shot = page.screenshot(full_page=True)
         assert page.console_errors == [] and page.outside_requests == []
     assert broken == 0 and videos >= 5
+    assert len(closeups) == 5  # one per region, every method's tile side by side
+    for ready, width, duration in closeups:
+        assert ready >= 2 and width == 160 * len(METHODS) and duration > 0
     assert "static-texture decoder" in text and "Metrics" in text
     assert "SwiftShader" in str(renderer)  # the embedded 4D viewer runs real WebGL
     import cv2

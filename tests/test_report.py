@@ -360,3 +360,78 @@ def test_content_policy_blocks_network_even_from_raw_html(tmp_path):
         errors, outside = list(page.console_errors), list(page.outside_requests)
     assert outside == []  # the browser never even asked: the policy refused it
     assert any("Content Security Policy" in e for e in errors)
+
+
+# ---------------------------------------------------------------- the demo report's close-ups
+
+
+def test_demo_report_closeups_one_synced_video_per_region_centred_on_the_joints(demo_run, tmp_path):
+    """Each region's video has every method for every frame, its crop boxes hold the joint
+    (projected here independently, with OpenCV) at their centre, and the reference's tile is
+    the reference render cropped there."""
+    import json
+
+    import cv2
+
+    from avatardyn_models.report.closeup import LABEL_BAR, REGIONS, TILE
+    from dynahuman_tools.calib import read_cameras_json
+
+    out = demo_run.out / "dynamize"
+    manifest = json.loads((out / "dynamize.json").read_text())
+    info = json.loads((out / "closeup" / "closeup.json").read_text())
+    frames, methods = manifest["frames"], manifest["methods"]
+    assert list(info["regions"]) == list(REGIONS) == ["left_elbow", "right_elbow", "torso", "left_knee", "right_knee"]
+    assert info["methods"] == methods and methods[-1] == "reference" and info["frames"] == frames
+
+    html = demo_run.report.read_text(encoding="utf-8")
+    panel = html.split("<h2>Close-ups</h2>", 1)[1].split("</section>", 1)[0]
+    uris = [a["src"] for tag, a in _Elements(panel).tags if tag == "video"]
+    assert len(uris) == len(REGIONS)
+    assert sum(tag == "img" for tag, _ in _Elements(panel).tags) == 1  # the wrinkle-band strip
+    codec, pix_fmt, embedded = _decode(uris[0], tmp_path)
+    assert (codec, pix_fmt) == ("h264", "yuv420p") and len(embedded) == len(frames)
+
+    camera = read_cameras_json(out / "cameras.json")[info["camera"]]
+    joints = np.load(out / "joints.npz")
+    names = [str(n) for n in joints["names"]]
+    k = len(frames) // 2
+    row = list(joints["frames"]).index(frames[k])
+    reference = cv2.cvtColor(cv2.imread(str(out / "renders" / "reference" / info["camera"] / f"{frames[k]:06d}.png")),
+                             cv2.COLOR_BGR2RGB)
+    subject = np.nonzero(reference.sum(2) > 30)[0]
+    assert 0.14 < info["side"] / np.ptp(subject) < 0.25  # ≈ 20 % of the subject's height
+    for region, markers in REGIONS.items():
+        capture = cv2.VideoCapture(str(out / "closeup" / f"{region}.mp4"))
+        assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == len(frames), region
+        assert (capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (
+            TILE * len(methods), TILE + LABEL_BAR)
+        capture.set(cv2.CAP_PROP_POS_FRAMES, k)
+        ok, frame = capture.read()
+        assert ok, region
+        world = joints["world"][row, [names.index(m) for m in markers]].astype(np.float64).mean(0)
+        (u, v), = cv2.projectPoints(world[None], cv2.Rodrigues(camera.R)[0], camera.t, camera.K,
+                                    camera.dist)[0][:, 0]
+        x0, y0, side = info["regions"][region]["boxes"][k]
+        assert x0 <= u < x0 + side and y0 <= v < y0 + side, region
+        assert abs(u - (x0 + side / 2)) <= 1 or x0 in (0, camera.width - side), region
+        assert abs(v - (y0 + side / 2)) <= 1 or y0 in (0, camera.height - side), region
+        assert reference[int(round(v)), int(round(u))].sum() > 30, region  # the joint is on the body
+        tile = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)[LABEL_BAR:, -TILE:].astype(int)
+        expected = cv2.resize(reference[y0:y0 + side, x0:x0 + side], (TILE, TILE), interpolation=cv2.INTER_CUBIC)
+        assert np.abs(tile - expected).mean() < 6.0, region
+
+    band = np.asarray(PILImage.open(out / "closeup" / "wrinkle_band.png").convert("L")).astype(int)
+    generated, gt = np.split(band, 2, axis=0)
+    assert generated.shape == gt.shape and generated.shape[1] > generated.shape[0]
+    assert gt.std() > 3  # the reference's folds show on the shared scale
+
+
+def test_video_row_columns_fix_how_many_videos_share_a_line(tmp_path):
+    path = tmp_path / "clip.mp4"
+    write_video(path, _moving_square(), fps=FPS)
+    row = [Video(path, "a"), Video(path, "b")]
+    (stacked,) = [a for tag, a in _Elements(render_item(VideoRow(row, columns=1))).tags
+                  if a.get("class") == "video-row"]
+    assert stacked["style"] == "grid-template-columns: repeat(1, 1fr)"
+    (fitted,) = [a for tag, a in _Elements(render_item(VideoRow(row))).tags if a.get("class") == "video-row"]
+    assert "style" not in fitted  # the stylesheet's auto-fit

@@ -13,6 +13,7 @@ fitting (`identity.fit_identity`) → pose the identity along the motion → DTG
     OUT/identity/                        the identity-fitting dataset
     OUT/textures/                        the generated texture video (+ preview.mp4)
     OUT/renders/<method>/<camera>/%06d.png, renders/<method>/<camera>.mp4
+    OUT/joints.npz                       the posed body's markers per frame (world, metres)
     OUT/ply/<method>/%06d.ply            per-frame Gaussians (ours, static_lbs)
     OUT/video.mp4                        ours, first camera (or the orbit)
     OUT/side_by_side.mp4                 static LBS | ours
@@ -39,7 +40,7 @@ from avatardyn_models.ggd.texel_gaussians import TexelGaussians
 from avatardyn_models.metrics.dynamics import dynamics_energy
 from dynahuman_tools.errors import DynaError
 from dynahuman_tools.imaging import write_rgb_png
-from dynahuman_tools.io import write_json
+from dynahuman_tools.io import write_json, write_npz
 
 from . import animate
 from .cameras import ORBIT, load_render_cameras, orbit_path
@@ -47,6 +48,8 @@ from .identity import Identity, fit_identity
 
 METHOD_LABELS = {"static_lbs": "static avatar + LBS", "static_texture": "static-texture decoder",
                  "ours": "ours (DTG + GGD)", "reference": "reference textures + GGD"}
+JOINTS = "joints.npz"
+JOINT_LAYOUT = "coco17_feet"
 
 
 @dataclass
@@ -136,6 +139,7 @@ def dynamize(config: DynamizeConfig, *, console=None, progress: bool = True) -> 
     with _timed(seconds, "pose"):
         motion = _trim_motion(inputs.motion, config.frames, inputs.dtg[0])
         posed = animate.pose_motion(identity, motion)
+        write_joints(out / JOINTS, identity.body, posed)
     with _timed(seconds, "textures"):
         console.print(f"dynamize: generating the texture video ({len(posed.frames)} frames)")
         backbone, dtg_config = inputs.dtg
@@ -251,6 +255,21 @@ def _check_identity(identity: Identity, inputs: _Inputs, config: DynamizeConfig)
         raise DynaError(f"the identity texture is {identity.resolution}², the decoder {R}²",
                         path=identity.dataset / "textures" / "index.json",
                         fix=f"re-embed the identity dataset at a multiple of {R}")
+
+
+def write_joints(path: Path, body, posed) -> None:
+    """The body's `JOINT_LAYOUT` markers along the motion as an .npz: frames [F], names [K]
+    and world [F,K,3] metres (regressed from the clothed vertices the renders show), so the
+    report can find the elbows and knees in every render without the body model. A body
+    without those markers (an SMPL-X mesh of another topology) gets none: the report says so."""
+    try:
+        regressor = body.marker_regressor(JOINT_LAYOUT).to(posed.vertices.dtype)
+    except (KeyError, DynaError):
+        path.unlink(missing_ok=True)  # an earlier run's joints would not match these renders
+        return
+    world = torch.einsum("kv,fvd->fkd", regressor, posed.vertices)
+    write_npz(path, frames=np.asarray(posed.frames, np.int64), names=np.asarray(body.marker_layouts()[JOINT_LAYOUT]),
+              world=world.numpy().astype(np.float32))
 
 
 def _trim_motion(motion, frames: int | None, backbone):

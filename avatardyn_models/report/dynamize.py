@@ -1,5 +1,6 @@
 """The report of a dynamize run: what went in, the texture videos, the renders side by side,
-the metrics table, training and tracking plots, the timings.
+close-ups of the elbows, torso and knees (`closeup`), the metrics table, training and
+tracking plots, the timings.
 
     report = dynamize_report("out/s02", eval_table=table, runs={"GGD": "runs/ggd"},
                              tracked="data/s01", avatar_preview="captures/s02_still/preview.png")
@@ -15,6 +16,7 @@ import numpy as np
 
 from avatardyn_models.dynamize.pipeline import METHOD_LABELS, read_manifest
 
+from .closeup import closeup_section
 from .model import Html, Image, ImageStrip, Report, Section, Table, Video, VideoRow
 from .plots import series_plot
 
@@ -36,7 +38,8 @@ def dynamize_report(out: str | Path, *, eval_table=None, runs: dict[str, Path] |
     manifest = read_manifest(out)
     sections = [_input_section(out, manifest, avatar_preview),
                 _texture_section(out, reference_textures),
-                _render_section(out, manifest)]
+                _render_section(out, manifest),
+                closeup_section(out, manifest, _closeup_camera(manifest, eval_table), reference_textures)]
     if viewer_html:
         sections.append(Section("Interactive 4D viewer", "Orbit, zoom and scrub the dynamized Gaussians.",
                                 [Html(viewer_html, "dyna view", height=560)]))
@@ -94,6 +97,13 @@ def _render_section(out: Path, manifest: dict) -> Section:
     return Section("Renders", f"Camera {camera}; the videos play in sync.",
                    [VideoRow(videos, "left to right: " + ", ".join(v.caption for v in videos)),
                     Video(out / manifest["side_by_side"], "static LBS | ours")])
+
+
+def _closeup_camera(manifest: dict, eval_table) -> str:
+    """The eval protocol's generative camera (the one most facing the subject) when the
+    renders have it, else the first render camera (as the Renders section)."""
+    chosen = eval_table.protocol.get("generative_camera") if eval_table is not None else None
+    return chosen if chosen in manifest["cameras"] else manifest["cameras"][0]
 
 
 def _metrics_section(table) -> Section:

@@ -56,10 +56,15 @@ class Video:
 
 @dataclass
 class VideoRow:
-    """Videos side by side, played in sync: the first one's controls drive the others."""
+    """Videos side by side, played in sync: the first one's controls drive the others.
+
+    `columns`: videos per line (0: as many as fit, each at least 14rem wide); 1 stacks
+    wide videos (e.g. a row of tiles each) under one another at full width.
+    """
 
     videos: Sequence[Video]
     caption: str = ""
+    columns: int = 0
 
 
 @dataclass

@@ -83,7 +83,8 @@ def _(item: VideoRow) -> str:
         f"<div>{_video_tag(video, lead=i == 0)}{escape(video.caption)}</div>"
         for i, video in enumerate(item.videos)
     )
-    return _figure(f'<div class="video-row">{cells}</div>', item.caption, "video-row-figure")
+    style = f' style="grid-template-columns: repeat({int(item.columns)}, 1fr)"' if item.columns > 0 else ""
+    return _figure(f'<div class="video-row"{style}>{cells}</div>', item.caption, "video-row-figure")
 
 
 @render_item.register
