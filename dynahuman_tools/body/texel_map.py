@@ -92,8 +92,9 @@ def _texel_xy(uv: np.ndarray, resolution: int) -> np.ndarray:
     return np.stack([uv[..., 0] * resolution - 0.5, (1.0 - uv[..., 1]) * resolution - 0.5], -1)
 
 
-def _barycentrics(tri_xy: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Unclamped barycentrics of points [N,2] w.r.t. triangles [N,3,2] → [N,3]."""
+def barycentrics(tri_xy: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Unclamped barycentrics of points [N,2] w.r.t. triangles [N,3,2] → [N,3] (outside a
+    triangle they extrapolate its plane; a degenerate triangle gives huge, finite values)."""
     a, b, c = tri_xy[:, 0], tri_xy[:, 1], tri_xy[:, 2]
     e1, e2, d = b - a, c - a, points - a
     det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
@@ -216,14 +217,14 @@ class TexelMap:
             ri, rj = np.nonzero(ring)
             ring_tri = tri_id[near_i[ring], near_j[ring]]
             tri_id[ri, rj] = ring_tri
-            bary[ri, rj] = _clamped(_barycentrics(tex_xy[ring_tri], np.stack([rj, ri], -1)))
+            bary[ri, rj] = _clamped(barycentrics(tex_xy[ring_tri], np.stack([rj, ri], -1)))
             valid |= ring
         # An extra texel must read a defined image value at its host texel.
         orphan = np.flatnonzero(~valid[extra_rows, extra_cols])
         _, first = np.unique(extra_rows[orphan] * R + extra_cols[orphan], return_index=True)
         f, i, j = extra[orphan[first]], extra_rows[orphan[first]], extra_cols[orphan[first]]
         tri_id[i, j] = f
-        bary[i, j] = _clamped(_barycentrics(tex_xy[f], np.stack([j, i], -1)))
+        bary[i, j] = _clamped(barycentrics(tex_xy[f], np.stack([j, i], -1)))
         valid[i, j] = True
 
         texel_rows = np.concatenate([rows, extra_rows]).astype(np.int32)

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from dynahuman_tools.body.texel_map import TexelMap
+from dynahuman_tools.body.texel_map import TexelMap, barycentrics
 from dynahuman_tools.synth.shading import lambert, normalize
 
 CAVITY_GAIN = 4e-3  # m: Δh ≥ 175 /m (the valley of a 1.1 cm, 5 cm sinusoid) hits CAVITY_MIN
@@ -81,17 +81,6 @@ def face_gradient_basis(vertices: np.ndarray, faces: np.ndarray,
     return np.stack([b0, b1], -1)
 
 
-def _extrapolated_barycentrics(corner_xy: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """[N, 3] barycentrics of texel centres [N, 2] in their faces' planes [N, 3, 2]."""
-    a, b, c = corner_xy[:, 0], corner_xy[:, 1], corner_xy[:, 2]
-    e1, e2, d = b - a, c - a, points - a
-    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
-    det = np.where(det == 0.0, 1e-300, det)
-    w1 = (d[:, 0] * e2[:, 1] - e2[:, 0] * d[:, 1]) / det
-    w2 = (e1[:, 0] * d[:, 1] - d[:, 0] * e1[:, 1]) / det
-    return np.stack([1.0 - w1 - w2, w1, w2], -1)
-
-
 @dataclass
 class TexelSurface:
     """The valid texels of one atlas as surface samples, with their chart neighbours.
@@ -121,7 +110,7 @@ class TexelSurface:
         pix = np.flatnonzero(tmap.valid.ravel())
         rows, cols = np.divmod(pix, R)
         tri = tmap.tri_id.ravel()[pix]
-        bary = _extrapolated_barycentrics(corner_xy[tri], np.stack([cols, rows], -1).astype(np.float64))
+        bary = barycentrics(corner_xy[tri], np.stack([cols, rows], -1).astype(np.float64))
         chart = np.full(R * R, -1, np.int64)
         chart[pix] = uv_charts(face_uv)[tri]
         slot = np.full(R * R, -1, np.int64)
