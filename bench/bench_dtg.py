@@ -18,7 +18,8 @@ texels facing the key light from the jog's angles and under-predicted the residu
 (region correlation 0.71, energy 0.62×). The tiny DTG (flow) and the regression
 baseline (same net, no noise) train for the given minutes each on the GT texture videos;
 both then generate the evaluation clips from their bare-body normal maps and root
-rotations (tiny at 32², patch 2, window 16, batch 2, AdamW 2e-3 after a 10-step warm-up).
+rotations (tiny at `--resolution` (128²) with the UNet at 16², window 16, batch 2, AdamW
+2e-3 after a 10-step warm-up; before the wrinkling cloth this ran at 32²).
 Metrics (`avatardyn_models.metrics.dynamics`) compare against the GT at the working
 resolution, over garment regions: the GT garment texels (mean cloth displacement of
 `gt/cloth.npz` above half the 3 mm loose fit) split by body part (argmax of the texels'
@@ -114,7 +115,8 @@ def clip_capture(workdir: Path, motions: tuple[str, ...], subject: int, frames: 
     return out
 
 
-def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = True) -> dict:
+def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = True,
+            resolution: int = 128) -> dict:
     from avatardyn_models.dtg.data import load_sequence
     from avatardyn_models.dtg.sample import generate
     from avatardyn_models.dtg.train import DTGConfig, load_run, train_dtg
@@ -124,10 +126,11 @@ def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = Tr
     body = load_body_model("anny")
     train = [clip_capture(workdir, m, s, frames) for m, s in TRAIN_CLIPS]
     evals = {name: clip_capture(workdir, m, s, frames) for name, (m, s) in EVAL_CLIPS.items()}
-    res, window = 32, 16
-    # patch 2: the UNet runs at 16² (3× faster steps than patch 1 on 2 cores); the residual
-    # at 32² is smooth shading, which pixel-unshuffling keeps exactly.
-    backbone = {"resolution": res, "patch": 2, "channels": [32, 64, 128], "world_normals": world_normals}
+    res, window = resolution, 16
+    # The UNet runs at 16² (patch = res / 16): 3× faster steps than at 32² on 2 cores. At
+    # 128² a texel is ~1.5 cm, so the 3–8 cm folds of the synthetic cloth are 2–5 texels.
+    backbone = {"resolution": res, "patch": max(res // 16, 1), "channels": [32, 64, 128],
+                "world_normals": world_normals}
     common = dict(backbone_config=backbone, window=window,
                   batch=2, steps=100000, lr=2e-3, warmup=10, ema=0.99, sample_every=0, checkpoint_every=10**9,
                   max_minutes=minutes, sample_steps=20)
@@ -169,6 +172,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="keeps the synthesized captures between runs (default: a temp folder)")
     parser.add_argument("--skip-quality", action="store_true", help="time the step only")
     parser.add_argument("--out", type=Path, default=RESULTS, help="result JSON")
+    parser.add_argument("--resolution", type=int, default=128,
+                        help="working resolution of the quality runs (the UNet runs at 16²)")
     parser.add_argument("--no-world-normals", action="store_true",
                         help="ablation: condition on root-normalized normals only")
     args = parser.parse_args(argv)
@@ -188,12 +193,15 @@ def main(argv: list[str] | None = None) -> dict:
     if not args.skip_quality:
         with tempfile.TemporaryDirectory() as tmp:
             result["quality"] = quality(args.minutes, args.frames, args.workdir or Path(tmp),
-                                        world_normals=not args.no_world_normals)
-        print(f"{'clip':17s} {'model':16s} {'energy×':>8s} {'flicker×':>8s} {'corr':>6s} {'KID':>8s}")
+                                        world_normals=not args.no_world_normals,
+                                        resolution=args.resolution)
+        print(f"{'clip':17s} {'model':16s} {'energy×':>8s} {'flicker×':>8s} {'corr':>6s} {'KID':>8s} "
+              f"{'wrinkle×':>8s} {'sharp×':>8s}")
         for clip, rows in result["quality"]["metrics"].items():
             for name, m in rows.items():
                 print(f"{clip:17s} {name:16s} {m['energy_ratio']:8.2f} {m['flicker_ratio']:8.2f} "
-                      f"{m['region_correlation']:6.2f} {m['kid']:8.4f}")
+                      f"{m['region_correlation']:6.2f} {m['kid']:8.4f} "
+                      f"{m['wrinkle_energy_ratio']:8.3f} {m['sharpness_ratio']:8.3f}")
     from dynahuman_tools.io import write_json
 
     write_json(args.out, result)
