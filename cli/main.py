@@ -82,7 +82,7 @@ def run_app() -> int:
         code = app(standalone_mode=False)
     except DynaError as e:
         _print_error(Text("error: ", style="bold red") + Text(str(e)))
-        return 2
+        return e.exit_code
     except typer.TyperException as e:  # usage errors (typer's own click): shown, exit 2
         e.show()
         return e.exit_code

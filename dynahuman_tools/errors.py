@@ -10,7 +10,9 @@ from pathlib import Path
 
 
 class DynaError(Exception):
-    """Base of all user-facing errors of the toolkit."""
+    """Base of all user-facing errors of the toolkit; the CLI exits with `exit_code`."""
+
+    exit_code = 2  # bad input
 
     def __init__(self, message: str, *, path: str | Path | None = None, fix: str | None = None):
         self.path = None if path is None else Path(path)
@@ -41,3 +43,9 @@ class IngestError(DynaError):
 
 class StageError(DynaError):
     """A stage cannot run: its inputs are missing, or a unit failed."""
+
+
+class UnitsFailedError(IngestError):
+    """Some units of an ingest failed (named in the message); the others are kept."""
+
+    exit_code = 1

@@ -18,9 +18,10 @@ from typer.testing import CliRunner
 
 import cli.info
 import cli.ingest
+import cli.main
 from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.dataset.images import write_rgb
-from dynahuman_tools.errors import DynaError, IngestError
+from dynahuman_tools.errors import DynaError, IngestError, UnitsFailedError
 from dynahuman_tools.ingest import full_masks, ingest, read_image
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -32,6 +33,17 @@ def _dyna(command: str, register, args: list) -> object:
     register(app)
     app.command("noop", hidden=True)(lambda: None)  # keep the command a named subcommand
     return CliRunner().invoke(app, [command, *map(str, args)])
+
+
+def _main_exit_code(args: list) -> int:
+    """The exit code of `dyna ARGS` through the console entry point."""
+    saved, sys.argv = sys.argv, ["dyna", *map(str, args)]
+    try:
+        with pytest.raises(SystemExit) as exited:
+            cli.main.main()
+    finally:
+        sys.argv = saved
+    return exited.value.code
 
 
 def _ingest_cli(*args):
@@ -91,11 +103,11 @@ def test_cut_jpeg_ended_with_eoi_fails_its_unit_and_resumes_after_the_fix(tmp_pa
     grey = cv2.imdecode(np.fromfile(bad, np.uint8), cv2.IMREAD_COLOR)
     assert (grey[-8:] == 128).all()
     result = _ingest_cli(src, out, "--format", "easymocap")
-    assert result.exit_code != 0
     message = str(result.exception)
-    assert isinstance(result.exception, IngestError), result.output
+    assert isinstance(result.exception, UnitsFailedError), result.output
     assert str(bad) in message and "premature end of data segment" in message
     assert "1 of 6 units failed" in message
+    assert _main_exit_code(["ingest", src, tmp_path / "ds2", "--format", "easymocap"]) == 1  # units failed
     ds = Dataset.open(out)
     assert ds.stage("ingest")["status"] == "failed"
     assert not (out / "images" / "cam0" / "000001.jpg").exists()  # no grey image stored

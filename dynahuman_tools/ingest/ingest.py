@@ -25,7 +25,7 @@ import numpy as np
 
 from dynahuman_tools.camera import Camera
 from dynahuman_tools.dataset import Dataset
-from dynahuman_tools.errors import IngestError
+from dynahuman_tools.errors import IngestError, UnitsFailedError
 from dynahuman_tools.ingest import checks
 from dynahuman_tools.ingest.layouts import LAYOUTS, Capture, Source, discover
 from dynahuman_tools.ingest.masks import (
@@ -474,7 +474,7 @@ def ingest(
                            workers=workers, description=f"ingest {format}", progress=progress)
     if report.failed:
         first = "; ".join(f"{u}: {r}" for u, r in sorted(report.failed.items())[:3])
-        raise IngestError(
+        raise UnitsFailedError(
             f"{len(report.failed)} of {len(units)} units failed ({first})", path=Path(src),
             fix="fix the files named above and run the same command again (finished units are kept)",
         )
