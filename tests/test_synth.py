@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -19,6 +20,9 @@ from dynahuman_tools.raster import rasterize
 from dynahuman_tools.synth import dynamics, preset, synthesize
 from dynahuman_tools.synth.motions import BODY_CHANNELS, ROOT_CHANNELS, MotionClip, blend_sequence
 from dynahuman_tools.texture.exr import read_exr
+
+sys.path.insert(0, str(Path(__file__).parent))
+from photo_checks import gt_texture_errors  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -117,24 +121,10 @@ def test_gt_texture_matches_the_image_at_visible_pixels(capture):
     from dynahuman_tools.body import load_body_model
 
     body = load_body_model("anny")
-    uv, face_uv = body.uv.numpy(), body.face_uv.numpy()
-    cams = _cameras(capture)
     frame = 1
     vertices, faces = _mesh(capture, frame)
-    texture = read_exr(capture / "gt" / "textures" / f"{frame:06d}.exr")["color"]
-    R = texture.shape[0]
-    frags = rasterize(vertices, faces, list(cams.values()), cull_backfaces=True)
-    errors = []
-    for k, name in enumerate(cams):
-        image = cv2.imread(str(capture / "images" / name / f"{frame:06d}.jpg"))[..., ::-1] / 255.0
-        interior = cv2.erode(frags.mask[k].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        tri, bary = frags.tri_id[k][interior], frags.bary[k][interior]
-        t_uv = np.einsum("nk,nkc->nc", bary, uv[face_uv[tri]])
-        x = (t_uv[:, 0] * R - 0.5).astype(np.float32)
-        y = ((1 - t_uv[:, 1]) * R - 0.5).astype(np.float32)
-        sampled = cv2.remap(texture, x[None], y[None], cv2.INTER_LINEAR)[0]
-        errors.append(np.abs(sampled - image[interior]).max(1))
-    errors = np.concatenate(errors)
+    errors = gt_texture_errors(capture, frame, vertices, faces, _cameras(capture),
+                               body.uv.numpy(), body.face_uv.numpy())
     assert len(errors) > 1000
     assert np.median(errors) < 0.03, np.median(errors)
     assert np.percentile(errors, 90) < 0.08, np.percentile(errors, 90)

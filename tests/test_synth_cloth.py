@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -24,6 +25,9 @@ from dynahuman_tools.synth.garments import anny_landmarks, make_subject, part_we
 from dynahuman_tools.synth.motions import BODY_CHANNELS, ROOT_CHANNELS, MotionClip
 from dynahuman_tools.synth.render import render_frame
 from dynahuman_tools.texture.exr import read_exr
+
+sys.path.insert(0, str(Path(__file__).parent))
+from photo_checks import gt_texture_errors  # noqa: E402
 
 # Subject 5 wears a long-sleeved shirt and trousers; jogging bends elbows and knees. The
 # cameras are framed like the demo's (the test preset keeps the loose box framing).
@@ -210,28 +214,17 @@ def test_folds_show_as_shading_contrast_in_the_photos():
 
 def test_gt_colour_matches_the_photos_on_folded_cloth(captures, anny_body):
     capture, _ = captures
-    uv, face_uv = anny_body.uv.numpy(), anny_body.face_uv.numpy()
     cams = read_easymocap(capture / "intri.yml", capture / "extri.yml")
     frame = 1
     ply = PlyData.read(str(capture / "gt" / "meshes" / f"{frame:06d}.ply"))
     vertices = np.stack([ply["vertex"][k] for k in "xyz"], 1).astype(np.float64)
     faces = np.stack(ply["face"]["vertex_indices"]).astype(np.int32)
-    layers = read_exr(capture / "gt" / "textures" / f"{frame:06d}.exr")
-    texture, height = layers["color"], layers["height"]
-    R = texture.shape[0]
-    frags = rasterize(vertices, faces, list(cams.values()), cull_backfaces=True)
-    errors = []
-    for k, name in enumerate(cams):
-        image = cv2.imread(str(capture / "images" / name / f"{frame:06d}.jpg"))[..., ::-1] / 255.0
-        interior = cv2.erode(frags.mask[k].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        tri, bary = frags.tri_id[k][interior], frags.bary[k][interior]
-        t_uv = np.einsum("nk,nkc->nc", bary, uv[face_uv[tri]])
-        x = (t_uv[:, 0] * R - 0.5).astype(np.float32)[None]
-        y = ((1 - t_uv[:, 1]) * R - 0.5).astype(np.float32)[None]
-        folded = np.abs(cv2.remap(height, x, y, cv2.INTER_LINEAR)[0]) > 0.002
-        sampled = cv2.remap(texture, x, y, cv2.INTER_LINEAR)[0]
-        errors.append(np.abs(sampled - image[interior]).max(1)[folded])
-    errors = np.concatenate(errors)
+
+    def folded(layers, x, y):
+        return np.abs(cv2.remap(layers["height"], x, y, cv2.INTER_LINEAR)[0]) > 0.002
+
+    errors = gt_texture_errors(capture, frame, vertices, faces, cams, anny_body.uv.numpy(),
+                               anny_body.face_uv.numpy(), select=folded)
     assert len(errors) > 150
     # The same tolerances as on the whole body (tests/test_synth.py).
     assert np.median(errors) < 0.03, np.median(errors)
