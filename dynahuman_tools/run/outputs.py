@@ -14,13 +14,9 @@ import zipfile
 from pathlib import Path
 
 from dynahuman_tools.errors import StageError
+from dynahuman_tools.ply_header import MalformedPlyHeader, ply_shortfall
 
 _HEADER_LIMIT = 1 << 16
-_PLY_SIZES = {
-    "char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2,
-    "uint16": 2, "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4,
-    "double": 8, "float64": 8,
-}  # fmt: skip
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 _EXR_MAGIC = b"\x76\x2f\x31\x01"
@@ -101,38 +97,14 @@ def _npz_damage(path: Path, size: int) -> str | None:
 
 def _ply_damage(path: Path, size: int) -> str | None:
     """The header parses and the file is at least as long as its elements need."""
-    with open(path, "rb") as f:
-        head = f.read(_HEADER_LIMIT)
-    end = head.find(b"end_header\n")
-    if not head.startswith(b"ply") or end < 0:
-        return "has no PLY header"
-    header_bytes = end + len(b"end_header\n")
     try:
-        binary, needed = _ply_body_bytes(head[:end].decode("ascii").splitlines())
-    except (UnicodeDecodeError, ValueError, KeyError, IndexError):
-        return "has a malformed PLY header"
-    if binary and size < header_bytes + needed:
-        return f"is cut short ({size} bytes, its header needs at least {header_bytes + needed})"
-    return None
-
-
-def _ply_body_bytes(lines: list[str]) -> tuple[bool, int]:
-    """(binary?, bytes the body needs at least: fixed-size rows, list lengths as empty)."""
-    binary = False
-    total = 0
-    count = 0
-    for line in lines:
-        words = line.split()
-        if not words:
-            continue
-        if words[0] == "format":
-            binary = words[1] != "ascii"
-        elif words[0] == "element":
-            count = int(words[2])
-        elif words[0] == "property":
-            # "property list <count type> <item type> name": at least the count per row
-            total += count * _PLY_SIZES[words[2] if words[1] == "list" else words[1]]
-    return binary, total
+        short = ply_shortfall(path)
+    except MalformedPlyHeader as e:
+        return f"has an unreadable PLY header ({e})"
+    if short is None:
+        return None
+    _, _, need, have = short
+    return f"is cut short ({size} bytes, its header needs at least {size - have + need})"
 
 
 def _signature_damage(signature: bytes, end: bytes = b""):
