@@ -10,6 +10,11 @@ and the held-out capture's GT textures (reference). The static methods have no t
 residual, so they score 0 by construction. Prints the energies and ours/reference ratios;
 issue 17's target is a wrinkle ratio ≥ 0.6.
 
+The second table is the DTG's training data: the training subject's *embedded* textures
+(`dataset/textures`, what the DTG learns from) against its GT textures, on the same
+measure. A ratio far above 1 means the embedded videos' fold-band energy is mostly
+misregistration (texels sliding over the cloth), not folds.
+
     PYTHONPATH=. python bench/demo_wrinkles.py demo_out
 """
 
@@ -52,21 +57,29 @@ def fold_dynamics(video: torch.Tensor, regions: torch.Tensor) -> tuple[float, fl
             high_frequency_energy(video, mean, regions, SHARPNESS_CUTOFF))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("demo_out", type=Path, help="the --out folder of a finished `dyna demo`")
-    args = parser.parse_args()
-    ours_dir = args.demo_out / "dynamize" / "textures"
-    gt_dir = args.demo_out / "heldout_motion" / "gt" / "textures"
+def compare(ours_dir: Path, gt_dir: Path, names: tuple[str, str]) -> None:
+    """Print the fold-band and < 4-texel energies of two texture videos and their ratio."""
     frames = sorted(p.stem for p in ours_dir.glob("[0-9]*.exr"))
     regions = garment_texels(gt_dir, frames)
     ours = fold_dynamics(texture_video(ours_dir, frames), regions)
     reference = fold_dynamics(texture_video(gt_dir, frames), regions)
     print(f"{len(frames)} frames, {int(regions.sum())} garment texels")
     print(f"{'':10s} {'wrinkle band':>14s} {'< 4 texels':>12s}")
-    for name, (band, high) in (("ours", ours), ("reference", reference)):
+    for name, (band, high) in zip(names, (ours, reference)):
         print(f"{name:10s} {band:14.3e} {high:12.3e}")
     print(f"{'ratio':10s} {ours[0] / reference[0]:14.3f} {ours[1] / reference[1]:12.3f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("demo_out", type=Path, help="the --out folder of a finished `dyna demo`")
+    args = parser.parse_args()
+    print("held-out motion: generated (ours) vs GT (reference)")
+    compare(args.demo_out / "dynamize" / "textures", args.demo_out / "heldout_motion" / "gt" / "textures",
+            ("ours", "reference"))
+    print("\ntraining subject: embedded (the DTG's data) vs GT")
+    compare(args.demo_out / "dataset" / "textures", args.demo_out / "capture" / "gt" / "textures",
+            ("embedded", "GT"))
 
 
 if __name__ == "__main__":
