@@ -1,6 +1,7 @@
 """DTG benchmark: tiny-backbone training step time, and quality on a held-out motion and subject.
 
     python bench/bench_dtg.py [--minutes 4] [--frames 60] [--repeats 5] [--skip-quality] [--workdir DIR]
+    python bench/bench_dtg.py --ablation window [--minutes 3] [--workdir DIR] [--out FILE]
 
 Step time: median, min, max of `--repeats` optimizer steps after one warm-up step of the
 demo's tiny DTG (128², patch 4: the UNet at 32²), on CPU and, when a CUDA device is
@@ -27,6 +28,27 @@ LBS part weights), parts under 16 texels dropped. Reference rows: the static ide
 texture (what a static-texture avatar shows in texture space), and the GT delayed by one
 frame (what a correct but late prediction scores).
 Writes bench/results/dtg.json (or `--out`).
+
+`--ablation window` (the paper's "w/o TI", no temporal interaction) replaces the two
+quality runs by two flow runs of the same network, minutes and frames per step: window 16
+(batch 2) and window 1 (batch 32, every frame a clip of its own, so the UNet's temporal
+convolutions see one frame and its temporal attention attends to itself only). The window-1
+model generates the evaluation clips frame by frame (each frame on its own, with its own
+noise), the window-16 one in overlapping windows as above. Per clip it reports the per-frame
+metrics above (energy×, wrinkle×, sharp×, KID — on residual patches of frame pairs —, corr)
+and the video ones: flicker×, and frame SWD and ST-SWD × 10³ (`metrics.swd`, 3-frame
+windows) of the generated texture video to the GT texture video (clamped to [0, 1],
+off-chart texels zeroed), as a markdown table (printed and in the JSON under
+`ablation_window.table`); writes bench/results/dtg_window.json (or `--out`). Measured with
+
+    OMP_NUM_THREADS=2 PYTHONPATH=. .venv/bin/python bench/bench_dtg.py --ablation window \\
+        --minutes 3 --workdir /tmp/dtgwin --out /tmp/dtgwin.json
+
+on 2 cores shared with other jobs (window 16: 73 steps, window 1: 43 in the same 3 min),
+held-out motion: frame SWD 19.5 vs 20.9 and wrinkle× 0.183 vs 0.178 (per frame alike), but
+flicker× 1.76 vs 3.38 and ST-SWD 309 vs 815 (held-out subject: 25.2 vs 25.1, 2.15 vs 3.85,
+308 vs 782) — the paper's "w/o TI" pattern. At this budget both flicker more than the GT,
+so the frozen static identity still scores a lower ST-SWD (171) than either.
 """
 
 from __future__ import annotations
@@ -45,9 +67,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import cuda_sync, repeat  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "dtg.json"
+RESULTS_WINDOW = Path(__file__).parent / "results" / "dtg_window.json"
 TRAIN_CLIPS = ((("walk", "reach"), 0), (("squat", "wave"), 0), (("turn", "jump"), 0), (("turn", "wave"), 0),
                (("turn", "reach"), 2), (("walk", "squat"), 3))  # (motions, subject)
 EVAL_CLIPS = {"held_out_motion": (("jog", "arm_raise"), 0), "held_out_subject": (("jog", "arm_raise"), 1)}
+WINDOW, BATCH = 16, 2  # the quality runs' training window (frames) and windows per step
 
 
 def step_time(repeats: int, resolution: int = 128, patch: int = 4, window: int = 16, batch: int = 2,
@@ -115,52 +139,162 @@ def clip_capture(workdir: Path, motions: tuple[str, ...], subject: int, frames: 
     return out
 
 
+def bench_clips(workdir: Path, frames: int) -> tuple[list[Path], dict[str, Path]]:
+    """(training captures of TRAIN_CLIPS, {name: evaluation capture} of EVAL_CLIPS), cached."""
+    train = [clip_capture(workdir, m, s, frames) for m, s in TRAIN_CLIPS]
+    return train, {name: clip_capture(workdir, m, s, frames) for name, (m, s) in EVAL_CLIPS.items()}
+
+
+def training_config(minutes: float, resolution: int, world_normals: bool, window: int = WINDOW,
+                    batch: int = BATCH, objective: str = "flow"):
+    """The bench's tiny-DTG `DTGConfig`: `minutes` of training of `batch` windows of `window` frames."""
+    from avatardyn_models.dtg.train import DTGConfig
+
+    # The UNet runs at 16² (patch = res / 16): 3× faster steps than at 32² on 2 cores. At
+    # 128² a texel is ~1.5 cm, so the 3–8 cm folds of the synthetic cloth are 2–5 texels.
+    backbone = {"resolution": resolution, "patch": max(resolution // 16, 1), "channels": [32, 64, 128],
+                "world_normals": world_normals}
+    return DTGConfig(objective=objective, backbone_config=backbone, window=window, batch=batch, steps=100000,
+                     lr=2e-3, warmup=10, ema=0.99, sample_every=0, checkpoint_every=10**9, max_minutes=minutes,
+                     sample_steps=20)
+
+
+def train_summary(result) -> dict:
+    """Steps, seconds and the mean loss of the last 20 steps of a `TrainResult`."""
+    return {"steps": result.step, "seconds": result.seconds, "final_loss": statistics.mean(result.losses[-20:])}
+
+
+def eval_regions(capture: Path, body, resolution: int) -> tuple[torch.Tensor, dict]:
+    """([r,r] long garment ∩ body-part labels of `capture`, their count and texel counts)."""
+    from avatardyn_models.metrics.dynamics import garment_regions
+
+    regions = garment_regions(body_part_regions(body, resolution), garment_mask(capture, body, resolution))
+    return regions, {"count": int(regions.max()), "texels": torch.bincount(regions.flatten())[1:].tolist()}
+
+
+def clip_info() -> dict:
+    """The training and evaluation clips (motions joined by "+", subject) for the result JSON."""
+    return {"train_clips": [{"motions": "+".join(m), "subject": s} for m, s in TRAIN_CLIPS],
+            "eval_clips": {name: {"motions": "+".join(m), "subject": s} for name, (m, s) in EVAL_CLIPS.items()}}
+
+
 def quality(minutes: float, frames: int, workdir: Path, world_normals: bool = True,
             resolution: int = 128) -> dict:
     from avatardyn_models.dtg.data import load_sequence
-    from avatardyn_models.dtg.sample import generate
-    from avatardyn_models.dtg.train import DTGConfig, load_run, train_dtg
-    from avatardyn_models.metrics.dynamics import dynamics_report, garment_regions
+    from avatardyn_models.dtg.train import load_run, train_dtg
+    from avatardyn_models.metrics.dynamics import dynamics_report
     from dynahuman_tools.body import load_body_model
 
     body = load_body_model("anny")
-    train = [clip_capture(workdir, m, s, frames) for m, s in TRAIN_CLIPS]
-    evals = {name: clip_capture(workdir, m, s, frames) for name, (m, s) in EVAL_CLIPS.items()}
-    res, window = resolution, 16
-    # The UNet runs at 16² (patch = res / 16): 3× faster steps than at 32² on 2 cores. At
-    # 128² a texel is ~1.5 cm, so the 3–8 cm folds of the synthetic cloth are 2–5 texels.
-    backbone = {"resolution": res, "patch": max(res // 16, 1), "channels": [32, 64, 128],
-                "world_normals": world_normals}
-    common = dict(backbone_config=backbone, window=window,
-                  batch=2, steps=100000, lr=2e-3, warmup=10, ema=0.99, sample_every=0, checkpoint_every=10**9,
-                  max_minutes=minutes, sample_steps=20)
+    train, evals = bench_clips(workdir, frames)
+    res, window = resolution, WINDOW
     runs = {}
     for objective in ("flow", "regression"):
-        result = train_dtg(train, workdir / objective, DTGConfig(objective=objective, **common), body=body,
-                           resume=False)
-        runs[objective] = {"steps": result.step, "seconds": result.seconds,
-                           "final_loss": statistics.mean(result.losses[-20:])}
+        config = training_config(minutes, res, world_normals, objective=objective)
+        runs[objective] = train_summary(train_dtg(train, workdir / objective, config, body=body, resume=False))
     models = {objective: load_run(workdir / objective) for objective in runs}
     metrics, regions_info = {}, {}
     for name, capture in evals.items():
         held = load_sequence(capture, body, res)
-        regions = garment_regions(body_part_regions(body, res), garment_mask(capture, body, res))
-        regions_info[name] = {"count": int(regions.max()), "texels": torch.bincount(regions.flatten())[1:].tolist()}
-        out = {}
-        for objective, (model, cfg) in models.items():
-            video = generate(model, held.identity[None], held.identity_normal[None], held.normals[None], steps=20,
-                             root_rotation=held.root_rotation[None], window=window, overlap=4,
-                             shared_noise=cfg.shared_noise, regression=objective == "regression")[0]
-            out[objective] = dynamics_report(video, held.color, held.identity, regions)
-        static = held.identity[None].expand(len(held), -1, -1, -1)
-        out["static_identity"] = dynamics_report(static, held.color, held.identity, regions)
-        delayed = torch.cat([held.color[:1], held.color[:-1]])
-        out["gt_delayed_1"] = dynamics_report(delayed, held.color, held.identity, regions)
-        metrics[name] = out
-    return {"regions": regions_info, "train": runs,
-            "train_clips": [{"motions": "+".join(m), "subject": s} for m, s in TRAIN_CLIPS],
-            "eval_clips": {name: {"motions": "+".join(m), "subject": s} for name, (m, s) in EVAL_CLIPS.items()},
+        regions, regions_info[name] = eval_regions(capture, body, res)
+        videos = {objective: windowed_video(model, held, window, cfg.shared_noise, objective == "regression")
+                  for objective, (model, cfg) in models.items()}
+        metrics[name] = {row: dynamics_report(video, held.color, held.identity, regions)
+                         for row, video in {**videos, **reference_videos(held)}.items()}
+    return {"regions": regions_info, "train": runs, **clip_info(),
             "frames": frames, "resolution": res, "world_normals": world_normals, "metrics": metrics}
+
+
+def windowed_video(model, held, window: int, shared_noise: float, regression: bool = False,
+                   steps: int = 20) -> torch.Tensor:
+    """[T,3,R,R] texture video of the held-out sequence `held`, denoised in sliding windows
+    of `window` frames overlapping by 4 (`dtg.sample.generate`), one noise draw for the clip."""
+    from avatardyn_models.dtg.sample import generate
+
+    return generate(model, held.identity[None], held.identity_normal[None], held.normals[None], steps=steps,
+                    root_rotation=held.root_rotation[None], window=window, overlap=min(4, window - 1),
+                    shared_noise=shared_noise, regression=regression)[0]
+
+
+def per_frame_video(model, held, shared_noise: float, steps: int = 20) -> torch.Tensor:
+    """[T,3,R,R] texture video of `held` with every frame generated on its own (window 1,
+    its own noise): the frames go through the sampler as a batch of T one-frame clips, so
+    no frame sees another (the tiny UNet normalises per frame) and none shares noise."""
+    from avatardyn_models.dtg.sample import generate
+
+    T = len(held)
+    video = generate(model, held.identity[None].expand(T, -1, -1, -1),
+                     held.identity_normal[None].expand(T, -1, -1, -1), held.normals[:, None], steps=steps,
+                     root_rotation=held.root_rotation[:, None], window=1, overlap=0, shared_noise=shared_noise)
+    return video[:, 0]
+
+
+def reference_videos(held) -> dict[str, torch.Tensor]:
+    """Reference rows [T,3,R,R]: the static identity texture (a static-texture avatar) and
+    the GT delayed by one frame (a correct but late prediction)."""
+    return {"static_identity": held.identity[None].expand(len(held), -1, -1, -1),
+            "gt_delayed_1": torch.cat([held.color[:1], held.color[:-1]])}
+
+
+def video_distances(video: torch.Tensor, reference: torch.Tensor, valid: torch.Tensor) -> dict:
+    """Frame SWD and ST-SWD × 10³ (`metrics.swd`, reference = GT) of texture video
+    [T,3,R,R] to reference [T,3,R,R], both clamped to [0,1] with off-chart texels
+    (valid [R,R] False) zeroed, so only the chart's texels differ."""
+    from avatardyn_models.metrics.swd import swd, video_swd
+
+    mask = valid.to(video.dtype)
+    real, fake = (x.float().clamp(0, 1) * mask for x in (reference, video))
+    frame, space_time = swd(real, fake), video_swd(real, fake)
+    return {"swd": frame.mean, "st_swd": space_time.mean, "swd_levels": frame.levels,
+            "st_swd_levels": space_time.levels}
+
+
+def window_ablation(minutes: float, frames: int, workdir: Path, world_normals: bool = True,
+                    resolution: int = 128) -> dict:
+    """The paper's "w/o TI" ablation: the flow DTG trained with window WINDOW and with
+    window 1 (module docstring), per-frame and video metrics on the evaluation clips."""
+    from avatardyn_models.dtg.data import load_sequence
+    from avatardyn_models.dtg.train import load_run, train_dtg
+    from avatardyn_models.metrics.dynamics import dynamics_report
+    from dynahuman_tools.body import load_body_model
+
+    body = load_body_model("anny")
+    train, evals = bench_clips(workdir, frames)
+    runs = {}
+    for window in (WINDOW, 1):
+        # The same frames per step (BATCH·WINDOW) and the same minutes for both windows.
+        config = training_config(minutes, resolution, world_normals, window, batch=BATCH * WINDOW // window)
+        result = train_dtg(train, workdir / f"window_{window}", config, body=body, resume=False)
+        runs[f"window_{window}"] = {"window": window, "batch": config.batch, **train_summary(result)}
+    models = {name: load_run(workdir / name) for name in runs}
+    metrics, regions_info = {}, {}
+    for clip, capture in evals.items():
+        held = load_sequence(capture, body, resolution)
+        regions, regions_info[clip] = eval_regions(capture, body, resolution)
+        videos = {name: per_frame_video(model, held, cfg.shared_noise, cfg.sample_steps) if cfg.window == 1
+                  else windowed_video(model, held, cfg.window, cfg.shared_noise, steps=cfg.sample_steps)
+                  for name, (model, cfg) in models.items()}
+        metrics[clip] = {row: {**dynamics_report(video, held.color, held.identity, regions),
+                               **video_distances(video, held.color, held.valid)}
+                         for row, video in {**videos, **reference_videos(held)}.items()}
+    return {"regions": regions_info, "train": runs, **clip_info(), "frames": frames, "resolution": resolution,
+            "world_normals": world_normals, "metrics": metrics, "table": window_table(metrics)}
+
+
+WINDOW_COLUMNS = (("energy×", "energy_ratio", ".2f"), ("wrinkle×", "wrinkle_energy_ratio", ".3f"),
+                  ("sharp×", "sharpness_ratio", ".3f"), ("KID", "kid", ".4f"), ("corr", "region_correlation", ".2f"),
+                  ("flicker×", "flicker_ratio", ".2f"), ("SWD", "swd", ".1f"), ("ST-SWD", "st_swd", ".1f"))
+
+
+def window_table(metrics: dict) -> str:
+    """Markdown table of the window ablation: one row per clip and model (WINDOW_COLUMNS)."""
+    lines = ["| clip | model | " + " | ".join(title for title, _, _ in WINDOW_COLUMNS) + " |",
+             "|---|---|" + "---:|" * len(WINDOW_COLUMNS)]
+    for clip, rows in metrics.items():
+        for name, m in rows.items():
+            lines.append(f"| {clip} | {name} | " + " | ".join(f"{m[key]:{fmt}}" for _, key, fmt in WINDOW_COLUMNS)
+                         + " |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -171,11 +305,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--workdir", type=Path, default=None,
                         help="keeps the synthesized captures between runs (default: a temp folder)")
     parser.add_argument("--skip-quality", action="store_true", help="time the step only")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="result JSON")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"result JSON (default {RESULTS}, with --ablation window {RESULTS_WINDOW})")
     parser.add_argument("--resolution", type=int, default=128,
                         help="working resolution of the quality runs (the UNet runs at 16²)")
     parser.add_argument("--no-world-normals", action="store_true",
                         help="ablation: condition on root-normalized normals only")
+    parser.add_argument("--ablation", choices=["window"], default=None,
+                        help=f"window: train the flow DTG with window {WINDOW} and with window 1 instead of "
+                             "the flow/regression quality runs")
     args = parser.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
     result = {"notes": [f"step_time: {args.repeats} optimizer steps after a warm-up step",
@@ -190,7 +328,16 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"tiny step on {st['device']} ({st['resolution']}² patch {st['patch']}, {st['window']} "
                   f"frames × batch {st['batch']}, {st['params']} params): median {st['median_s']:.3f} s "
                   f"(min {st['min_s']:.3f}, max {st['max_s']:.3f})")
-    if not args.skip_quality:
+    if args.ablation == "window":
+        with tempfile.TemporaryDirectory() as tmp:
+            result["ablation_window"] = window_ablation(args.minutes, args.frames, args.workdir or Path(tmp),
+                                                        world_normals=not args.no_world_normals,
+                                                        resolution=args.resolution)
+        for name, run in result["ablation_window"]["train"].items():
+            print(f"{name}: batch {run['batch']}, {run['steps']} steps in {run['seconds']:.0f} s, "
+                  f"final loss {run['final_loss']:.4f}")
+        print(result["ablation_window"]["table"])
+    elif not args.skip_quality:
         with tempfile.TemporaryDirectory() as tmp:
             result["quality"] = quality(args.minutes, args.frames, args.workdir or Path(tmp),
                                         world_normals=not args.no_world_normals,
@@ -204,7 +351,7 @@ def main(argv: list[str] | None = None) -> dict:
                       f"{m['wrinkle_energy_ratio']:8.3f} {m['sharpness_ratio']:8.3f}")
     from dynahuman_tools.io import write_json
 
-    write_json(args.out, result)
+    write_json(args.out or (RESULTS_WINDOW if args.ablation == "window" else RESULTS), result)
     return result
 
 

@@ -226,6 +226,39 @@ def test_world_normals_enter_the_tiny_condition():
     assert float((turning[0, 9:] - turning[3, 9:]).abs().max()) > 0.5
 
 
+def test_window_1_trains_and_samples_each_frame_on_its_own():
+    """The "w/o TI" ablation (bench_dtg --ablation window): with one-frame windows the tiny
+    UNet's temporal layers see a single frame, so frames sampled as a batch of one-frame
+    clips are exactly frames sampled one at a time."""
+    from avatardyn_models.dtg.data import Batch
+    from avatardyn_models.dtg.sample import generate
+    from avatardyn_models.dtg.train import DTGConfig, step_loss
+
+    torch.manual_seed(0)
+    b = build_backbone("tiny", TINY)
+    with torch.no_grad():  # wake the zero-initialised temporal layers and output
+        for p in b.parameters():
+            if not p.any():
+                p.normal_(std=0.1)
+    x, cond, sigma = torch.randn(1, 4, 3, 16, 16), torch.randn(1, 4, 12, 16, 16), torch.tensor([0.5])
+    with torch.no_grad():
+        window = b.velocity(x, sigma, cond)
+        batched = b.velocity(x.transpose(0, 1), sigma.expand(4), cond.transpose(0, 1)).transpose(0, 1)
+        alone = torch.cat([b.velocity(x[:, t:t + 1], sigma, cond[:, t:t + 1]) for t in range(4)], 1)
+    assert float((window - alone).abs().max()) > 0.1  # in a 4-frame window the frames interact
+    assert torch.allclose(batched, alone, atol=1e-5)
+    R = 16
+    data = Batch(torch.rand(3, 1, 3, R, R), torch.rand(3, 1, 3, R, R), torch.rand(3, 3, R, R),
+                 torch.rand(3, 3, R, R), torch.ones(3, R, R, dtype=torch.bool), torch.eye(3).expand(3, 1, 3, 3))
+    loss = step_loss(b, data, DTGConfig(window=1), torch.Generator().manual_seed(0))
+    loss.backward()
+    assert torch.isfinite(loss) and all(p.grad is not None and torch.isfinite(p.grad).all() for p in b.parameters())
+    assert b.unet.tattn1.qkv.weight.grad.abs().sum() > 0  # one-frame attention still trains (as v's projection)
+    video = generate(b, data.identity, data.identity_normal, data.normals, steps=2, window=1, overlap=0,
+                     shared_noise=0.3, root_rotation=data.root_rotation)
+    assert video.shape == (3, 1, 3, R, R) and torch.isfinite(video).all()
+
+
 def test_garment_regions_drop_small_parts():
     from avatardyn_models.metrics.dynamics import garment_regions
 
