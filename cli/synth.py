@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -13,7 +15,10 @@ from dynahuman_tools.errors import DynaError
 
 def synth(
     out: Annotated[Path, typer.Argument(help="Output capture folder (EasyMocap layout + gt/).")],
-    preset_name: Annotated[str, typer.Option("--preset", help="demo | test | bench.")] = "demo",
+    preset_name: Annotated[str, typer.Option("--preset", help=(
+        "demo | test | bench | fast10 | fast15 | fast25 | fast30 | fast60 (2.4 s of fast "
+        "motion — arm swing, kicks, fast turns, jumps — at that frame rate, 12 cameras, 320²)."
+    ))] = "demo",
     seed: Annotated[int | None, typer.Option(
         help="Seed of cameras and backdrop, and of subject and cloth unless given (default 0).")] = None,
     subject_seed: Annotated[int | None, typer.Option(
@@ -23,9 +28,13 @@ def synth(
         "another value gives other folds for the same body and motion.")] = None,
     motion: Annotated[str | None, typer.Option(
         help="Comma-separated motions played in order, from walk, jog, squat, arm_raise, "
-        "wave, turn, jump, reach, stand (A-pose, still: an identity capture).")] = None,
+        "wave, turn, jump, reach, stand (A-pose, still: an identity capture), and the fast "
+        "arm_swing (2.5 Hz), kick, fast_turn, fast_jump.")] = None,
     frames: Annotated[int | None, typer.Option(
         help="Number of frames (motions are functions of time).")] = None,
+    fps: Annotated[float | None, typer.Option(
+        help="Frame rate; without --frames the preset's duration is kept (frames = fps × "
+        "seconds).")] = None,
     cameras: Annotated[int | None, typer.Option(help="Number of dome cameras.")] = None,
     resolution: Annotated[int | None, typer.Option(
         help="Image width and height in pixels.")] = None,
@@ -42,8 +51,10 @@ def synth(
     The same options give byte-identical files.
 
     Example:  dyna synth captures/synth01 --preset demo --seed 3 --motion walk,squat --preview
+              dyna synth captures/fast15 --preset fast15   (fast motion at 15 fps)
     """
     from dynahuman_tools.synth import MOTIONS, PRESETS, preset, synthesize
+    from dynahuman_tools.synth.presets import at_fps
 
     if preset_name not in PRESETS:
         raise DynaError(f"unknown preset '{preset_name}'", fix=f"use one of {', '.join(PRESETS)}")
@@ -57,9 +68,15 @@ def synth(
     for name, value in (("--frames", frames), ("--cameras", cameras), ("--resolution", resolution)):
         if value is not None and value < 1:
             raise DynaError(f"{name} {value} must be at least 1", fix=f"pass a positive {name}")
+    if fps is not None and not (fps > 0 and math.isfinite(fps)):
+        raise DynaError(f"--fps {fps} must be positive", fix="pass a frame rate such as 30")
     config = preset(preset_name, seed=seed, subject_seed=subject_seed, cloth_seed=cloth_seed,
-                    motions=motions, frames=frames, cameras=cameras, resolution=resolution,
+                    motions=motions, cameras=cameras, resolution=resolution,
                     distortion=distortion, preview=preview or None)
+    if fps is not None:
+        config = at_fps(config, fps)
+    if frames is not None:
+        config = replace(config, frames=frames)
     result = synthesize(out, config, progress=True)
     console = Console()
     console.print(

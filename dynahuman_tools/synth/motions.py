@@ -14,6 +14,12 @@ see `BodyModel`): with Anny's canonical frame (Z up, facing −Y, left at +X)
 
 Shoulder abduction is relative to the rest pose: Anny's zero pose is an A-pose with the
 arms ~47° below horizontal, so a relaxed stance uses about −0.65 rad.
+
+The fast motions (`FAST_MOTIONS`: `arm_swing`, `kick`, `fast_turn`, `fast_jump`) reach
+9–16 rad/s on some channel, as fast as or faster than the arm swing of issue 18's capture
+(±35° at 2.5 Hz, 9.6 rad/s), and stay smooth: their channels are sines and raised-cosine
+bumps, so a lower frame rate samples the same motion more coarsely and nothing jumps
+between two frames (unlike `jump`, whose in-air pose switches on in one frame).
 """
 
 from __future__ import annotations
@@ -178,10 +184,101 @@ def reach(t: np.ndarray) -> Channels:
     return ch
 
 
+def _bump(t: np.ndarray, start: float, duration: float) -> np.ndarray:
+    """Raised cosine 0 → 1 → 0 over [start, start + duration], 0 elsewhere: smooth (C¹), so
+    its fastest rate, π / duration per second, is the motion's real peak speed."""
+    x = (t - start) / duration
+    return np.where((x > 0) & (x < 1), 0.5 - 0.5 * np.cos(2 * np.pi * x), 0.0)
+
+
+SWING_HZ = 2.5
+SWING_AMPLITUDE = 0.70  # rad (40°)
+
+
+def arm_swing(t: np.ndarray) -> Channels:
+    """Arms swinging ±40° in antiphase at 2.5 Hz (peak 11 rad/s), the forward arm's elbow
+    bending 50° more, one knee then the other bending 35° at half that rate, and the root
+    and spine turning with the swing (yaw ±14°, twist ±7°)."""
+    ch = _neutral(t)
+    w = 2 * np.pi * SWING_HZ
+    swing = np.sin(w * t)
+    for s, sign in (("l", 1.0), ("r", -1.0)):
+        ch[f"shoulder_flex_{s}"] = sign * SWING_AMPLITUDE * swing
+        ch[f"elbow_{s}"] = 0.15 + 0.87 * (0.5 + 0.5 * sign * swing)
+        bend = 0.5 - 0.5 * sign * np.cos(w * t / 2)
+        ch[f"hip_flex_{s}"] = 0.3 * bend
+        ch[f"knee_{s}"] = 0.61 * bend
+        ch[f"ankle_{s}"] = -0.15 * bend
+    ch["spine_twist"] = 0.12 * swing
+    ch["yaw_rate"] = 0.25 * (w / 2) * np.cos(w * t / 2)
+    return ch
+
+
+def kick(t: np.ndarray) -> Channels:
+    """Front snap kicks, left then right, every 1.2 s: the hip flexes 83° in 0.25 s (peak
+    9 rad/s) while the knee chambers and snaps straight (peak 16 rad/s), then re-chambers;
+    fists up in a guard, the other arm punching forward, the trunk leaning back."""
+    ch = _neutral(t)
+    u = np.mod(t, 1.2)
+    for s, other, start in (("l", "r", 0.05), ("r", "l", 0.65)):
+        hip = _bump(u, start, 0.5)
+        ch[f"hip_flex_{s}"] = 0.05 + 1.45 * hip
+        ch[f"knee_{s}"] = 0.12 + 1.3 * _bump(u, start, 0.25) + 1.0 * _bump(u, start + 0.25, 0.25)
+        ch[f"ankle_{s}"] = 0.4 * hip
+        ch[f"shoulder_flex_{other}"] = 0.55 + 0.5 * hip
+        ch["spine_flex"] = ch["spine_flex"] - 0.15 * hip
+    for s in "lr":
+        ch[f"shoulder_abd_{s}"] = np.full_like(t, RELAXED_ARMS + 0.3)
+        ch[f"elbow_{s}"] = np.full_like(t, 1.6)
+    return ch
+
+
+def fast_turn(t: np.ndarray) -> Channels:
+    """Half turns to the left, each in 0.65 s (yaw rate up to 9.7 rad/s) then a 0.35 s
+    pause: two pivot steps per turn, the trunk leading by up to 11°, the arms lifting out."""
+    ch = _neutral(t)
+    u = np.mod(t, 1.0)
+    turning = _bump(u, 0.1, 0.65)
+    ch["yaw_rate"] = (2 * np.pi / 0.65) * turning
+    ch["spine_twist"] = 0.2 * _bump(u, 0.05, 0.7)
+    for s, start in (("l", 0.1), ("r", 0.45)):
+        step = _bump(u, start, 0.35)
+        ch[f"hip_flex_{s}"] = 0.35 * step
+        ch[f"knee_{s}"] = 0.7 * step
+        ch[f"shoulder_abd_{s}"] = RELAXED_ARMS + 0.45 * turning
+    return ch
+
+
+def fast_jump(t: np.ndarray) -> Channels:
+    """A countermovement jump every second, all of it smooth: crouch with the arms swung
+    back, take off at 0.42 s with the arms swinging up (peak 16 rad/s), fly 0.3 s (11 cm),
+    land into a crouch and stand up. (`jump` switches its in-air pose on in one frame.)"""
+    ch = _neutral(t)
+    u = np.mod(t, 1.0)
+    crouch, land = _bump(u, 0.0, 0.45), _bump(u, 0.70, 0.3)
+    air = u - 0.42
+    flight = 0.3
+    ch["lift"] = np.where((air > 0) & (air < flight), 4.905 * air * (flight - air), 0.0)
+    pointed = _bump(u, 0.36, 0.4)
+    arms = -0.6 * crouch + 2.0 * _bump(u, 0.2, 0.55)
+    for s in "lr":
+        ch[f"hip_flex_{s}"] = 0.05 + 1.0 * crouch + 0.7 * land
+        ch[f"knee_{s}"] = 0.1 + 1.3 * crouch + 0.9 * land
+        ch[f"ankle_{s}"] = -0.45 * crouch - 0.3 * land + 0.4 * pointed
+        ch[f"shoulder_flex_{s}"] = arms
+        ch[f"elbow_{s}"] = 0.15 + 0.3 * crouch
+    ch["spine_flex"] = 0.35 * crouch + 0.25 * land
+    return ch
+
+
 MOTIONS: dict[str, Callable[[np.ndarray], Channels]] = {
     "walk": walk, "jog": jog, "squat": squat, "arm_raise": arm_raise, "wave": wave,
     "turn": turn, "jump": jump, "reach": reach, "stand": stand,
+    "arm_swing": arm_swing, "kick": kick, "fast_turn": fast_turn, "fast_jump": fast_jump,
 }
+# The fast motions of the `fast*` presets: at least as fast as a real capture on which
+# tracking failed (issue 18: arms ±35° at 2.5 Hz).
+FAST_MOTIONS = ("arm_swing", "kick", "fast_turn", "fast_jump")
 
 
 @dataclass(frozen=True)

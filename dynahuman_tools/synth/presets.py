@@ -10,6 +10,16 @@
   subject at ~70% of the height), which the pipeline's tests were tuned on.
 - `bench`: the demo's cameras and resolution over 24 frames of jog → wave (fast motion,
   the dynamics' lag is visible) — what `bench/bench_synth.py` times.
+- `fast10`, `fast15`, `fast25`, `fast30`, `fast60`: the same 2.4 s of fast motion
+  (`motions.FAST_MOTIONS`: arm swing at 2.5 Hz → kicks → fast half turns → jumps) at 10, 15,
+  25, 30 and 60 fps, so frames = fps × 2.4 — what `bench/bench_track.py` tracks at each
+  frame rate. The demo's framing, textures and atlas, but 12 cameras at 320², like the
+  capture of issue 18 on which tracking failed, for CPU time: synth → track of 10, 15, 25
+  and 30 fps (192 frames) took 25 min on 2 shared cores. The demo-sized capture is
+  `--cameras 16 --resolution 384`.
+
+`at_fps` changes a config's frame rate and keeps its duration (what `dyna synth --fps`
+does unless `--frames` is given).
 
 `cloth_seed` (default: `seed`) draws the hidden cloth state alone: another value changes
 the folds and nothing else (body, motion, cameras, backdrops).
@@ -17,7 +27,10 @@ the folds and nothing else (body, motion, cameras, backdrops).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
+
+from dynahuman_tools.synth.motions import FAST_MOTIONS
 
 
 @dataclass(frozen=True)
@@ -69,12 +82,25 @@ class SynthConfig:
         }
 
 
+def at_fps(config: SynthConfig, fps: float) -> SynthConfig:
+    """`config` at `fps` frames per second over the same duration (frames rounded, ≥ 1)."""
+    if not (fps > 0 and math.isfinite(fps)):
+        raise ValueError(f"fps {fps} must be positive")
+    return replace(config, fps=float(fps), frames=max(1, round(config.frames * fps / config.fps)))
+
+
+FAST_SECONDS = 2.4
+FAST_FPS = (10, 15, 25, 30, 60)
+_FAST = SynthConfig(cameras=12, resolution=320, frames=round(FAST_SECONDS * 30), fps=30.0,
+                    motions=FAST_MOTIONS)
+
 PRESETS = {
     "demo": SynthConfig(),
     "test": SynthConfig(cameras=4, frames=6, resolution=128, texture_resolution=128,
                         atlas_resolution=128, motions=("walk",), framing_margin=None,
                         camera_distance=(2.6, 3.4), ring_elevations=(2.0, 22.0, 42.0)),
     "bench": SynthConfig(frames=24, motions=("jog", "wave")),
+    **{f"fast{fps}": at_fps(_FAST, fps) for fps in FAST_FPS},
 }
 
 
