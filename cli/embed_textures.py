@@ -42,6 +42,11 @@ def embed_textures(
     iterations: Annotated[int, typer.Option(min=0, help="Conjugate-gradient steps from the splat.")] = 4,
     edge_px: Annotated[float, typer.Option(min=0, help="Pixels near a silhouette/occlusion edge "
                                            "are down-weighted over this distance.")] = 3.0,
+    align: Annotated[bool | None, typer.Option(
+        "--align/--no-align", help="Register the frames to one canonical texture so texels stay "
+        "put where the tracked body drifts (default: on, off for --body-source gt).")] = None,
+    align_sigma: Annotated[float, typer.Option(min=0.1, help="Smoothing σ (texels) of the "
+                                               "alignment's per-frame corrections.")] = 2.0,
     frames: Annotated[str | None, typer.Option(help="Frames, e.g. 10:40:2 or 3,7,9 (default all).")] = None,
     workers: Annotated[int, typer.Option(help="Worker processes (one frame each).")] = 1,
     executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = "local",
@@ -56,6 +61,7 @@ def embed_textures(
     Example:  dyna embed-textures data/subject01 --resolution 256 --views 16 --preview
     """
     from dynahuman_tools.dataset import Dataset
+    from dynahuman_tools.texture.align import AlignConfig
     from dynahuman_tools.texture.embed import SolveConfig
     from dynahuman_tools.texture.stage import EmbedConfig, run_embed_textures
     from dynahuman_tools.texture.views import SampleWeights
@@ -67,6 +73,7 @@ def embed_textures(
         identity_frame=identity_frame,
         solve=SolveConfig(damping=damping, prior=prior, iterations=iterations,
                           weights=SampleWeights(edge_px=edge_px)),
+        align=align, alignment=AlignConfig(smooth_sigma=align_sigma),
     )
     with cli_executor(executor, address, workers) as units_on:
         result = run_embed_textures(ds, config, frames=parse_frames(frames, ds.frames),
@@ -79,7 +86,18 @@ def embed_textures(
         console.print(f"  identity texture: {result.identity}")
     for path in result.preview:
         console.print(f"  preview: {path}")
+    _print_drift(console, (ds.stage("textures") or {}).get("summary") or {})
     report_stage(console, "embed-textures", result.report)
+
+
+def _print_drift(console: Console, summary: dict) -> None:
+    """The texture's temporal drift from the stage summary (the stage logs its warning)."""
+    drift = summary.get("texture_drift")
+    if drift:
+        raw = summary.get("texture_drift_raw")
+        before = f" ({raw['median']:.3f} before alignment)" if raw else ""
+        console.print(f"  texel drift: {drift['median']:.3f} texel/frame median{before}, "
+                      f"p90 {drift['p90']:.3f}")
 
 
 def register(app: typer.Typer) -> None:

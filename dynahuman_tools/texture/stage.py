@@ -7,6 +7,14 @@ solved from the photos (`embed`). `textures/%06d.exr` holds `color` (sRGB), `nor
 (posed, root-normalized) and `weight` (per-texel sample weight, 0 where the colour was
 filled), half float.
 
+Alignment (`texture.align`, `texture.finalize`): once every frame is embedded, the frames
+are registered to one canonical texture of the sequence, so texels stay put on the cloth
+where the tracked body drifts; the frame units then write `textures/raw/%06d.exr` and the
+last step the aligned `textures/%06d.exr`. On by default with a tracked body (it removes
+most of the drift: 0.33 → 0.078 texel/frame on the demo), off with the exact GT body
+(nothing to remove, and the lookup costs 2.5 dB of resampling blur) and under 64² texels.
+Either way the stage summary records the texture's temporal drift (`texture.stability`).
+
 Identity texture: there are no photos of the A-pose, so `textures/identity.exr` is the
 texture of a chosen frame (`identity_frame`), by default the first embedded frame — its
 colour is the subject as lit in that frame, its normal layer that frame's pose.
@@ -27,8 +35,10 @@ from dynahuman_tools.dataset import Dataset
 from dynahuman_tools.errors import StageError
 from dynahuman_tools.io import atomic_path
 from dynahuman_tools.run import StageReport, run_stage, stage_lock
+from dynahuman_tools.texture.align import AlignConfig, chart_labels
 from dynahuman_tools.texture.embed import SolveConfig, embed_body_frame
 from dynahuman_tools.texture.exr import COMPRESSIONS, write_exr
+from dynahuman_tools.texture.finalize import RAW, finish_texture_video, frame_file
 from dynahuman_tools.texture.posed import load_body_sequence, resolve_source
 from dynahuman_tools.texture.video import (
     IDENTITY,
@@ -51,7 +61,9 @@ class EmbedConfig:
     body_source: auto | track | deform | gt (see `texture.posed`); gt_path: the synthetic
     capture's gt/ folder for "gt" (default: the ingest source's gt/); compression: zip
     (lossless) | dwab (lossy); identity_frame: frame of the identity texture (None: the
-    first embedded frame); solve: damping, CG iterations and pixel weights.
+    first embedded frame); solve: damping, CG iterations and pixel weights; align: register
+    the frames to a canonical texture (None: on unless the body is the exact GT, see the
+    module docstring); alignment: its settings.
     """
 
     resolution: int = 256
@@ -61,12 +73,24 @@ class EmbedConfig:
     compression: str = "zip"
     identity_frame: int | None = None
     solve: SolveConfig = field(default_factory=SolveConfig)
+    align: bool | None = None
+    alignment: AlignConfig = field(default_factory=AlignConfig)
+
+    def aligned(self, source: str) -> bool:
+        """Whether the frames get aligned, for the resolved body `source` (by default not
+        with the GT body, nor under `alignment.min_resolution` texels)."""
+        if self.align is None:
+            return source != "gt" and self.resolution >= self.alignment.min_resolution
+        return self.align
 
     def unit_params(self, source: str) -> dict:
-        """What the frame files depend on (the identity choice does not)."""
+        """What the frame files depend on (the identity choice and the alignment's settings
+        do not: the aligned video is always made again from the raw frames)."""
         params = asdict(self)
         params.pop("identity_frame")
+        params.pop("alignment")
         params["body_source"] = source
+        params["align"] = self.aligned(source)
         return params
 
 
@@ -99,7 +123,7 @@ class EmbedFrame:
         masks = [self._mask(c, frame) for c in self.cameras]
         out = embed_body_frame(posed, tmap, corner_xy, cams, images, masks, self.config.solve,
                                frame=frame)
-        write_exr(self.dataset.stage_dir(STAGE) / f"{frame:06d}.exr",
+        write_exr(frame_file(self.dataset.stage_dir(STAGE), frame, self.config.aligned(self.source)),
                   {"color": out.color, "normal": out.normal, "weight": (out.weight[..., None], "Y")},
                   compression=self.config.compression)
         observed = out.weight[tmap.valid] > 0
@@ -154,12 +178,22 @@ def run_embed_textures(
     tmap = TexelMap.for_body(seq.body, config.resolution)
     unit = EmbedFrame(dataset, config, source, cameras, model_path)
     params = {**config.unit_params(source), "cameras": cameras}
+    aligned = config.aligned(source)
+    finalize = functools.partial(finish_texture_video, STAGE, folder, tmap.valid,
+                                 chart_labels(seq.body.face_uv.numpy(), tmap.tri_id), aligned,
+                                 config.alignment, config.compression, progress)
     with stage_lock(dataset, STAGE, wait=wait):
         write_valid_mask(folder, tmap.valid)
+        if aligned:
+            (folder / RAW).mkdir(exist_ok=True)
+        else:
+            shutil.rmtree(folder / RAW, ignore_errors=True)  # an earlier aligned run's inputs
         report = run_stage(dataset, STAGE, [f"{f:06d}" for f in frames], unit, params=params,
                            executor=executor, workers=workers, progress=progress,
                            description=f"embed-textures ({source})",
-                           outputs=functools.partial(unit_outputs, str(dataset.root)), force=force)
+                           output_dirs=[folder, folder / RAW], finalize=finalize,
+                           outputs=functools.partial(unit_outputs, str(dataset.root), aligned),
+                           force=force)
         done = sorted(int(u) for u in dataset.units_done(STAGE)
                       if (folder / f"{u}.exr").is_file())
         identity = _write_identity(folder, done, config.identity_frame)
@@ -178,9 +212,9 @@ def run_embed_textures(
                        previews)
 
 
-def unit_outputs(root: str, unit: str) -> list[Path]:
-    """The file `EmbedFrame` writes for frame `unit`."""
-    return [Path(root) / STAGE / f"{unit}.exr"]
+def unit_outputs(root: str, aligned: bool, unit: str) -> list[Path]:
+    """The file `EmbedFrame` writes for frame `unit` (under raw/ when `aligned`)."""
+    return [frame_file(Path(root) / STAGE, int(unit), aligned)]
 
 
 def _check_config(dataset: Dataset, config: EmbedConfig) -> None:
@@ -192,6 +226,14 @@ def _check_config(dataset: Dataset, config: EmbedConfig) -> None:
     if config.compression not in COMPRESSIONS:
         raise StageError(f"--compression '{config.compression}' is not one of {sorted(COMPRESSIONS)}",
                          fix="use --compression zip (lossless) or dwab (lossy)")
+    a = config.alignment
+    if a.iterations < 1 or a.smooth_sigma <= 0 or a.normalize_sigma <= 0:
+        raise StageError(f"alignment settings {a} need iterations ≥ 1 and σ > 0",
+                         fix="use e.g. --align-sigma 2 (texels)")
+    if config.align and config.resolution < a.min_resolution:
+        raise StageError(f"--align needs textures of at least {a.min_resolution}² texels "
+                         f"(--resolution {config.resolution}): smaller charts hold too few texels "
+                         "for a flow", fix=f"use --resolution {a.min_resolution} or more, or --no-align")
     if config.identity_frame is not None and config.identity_frame not in dataset.frames:
         raise StageError(f"--identity-frame {config.identity_frame} is not a frame of the dataset",
                          path=dataset.root / "dataset.json", fix="choose one of its frames")
