@@ -28,11 +28,15 @@ def info(
 
     Example: dyna info data/demo --json
     """
-    summary = Dataset.open(dataset).describe()
+    ds = Dataset.open(dataset)
+    summary = ds.describe()
     if as_json:
         typer.echo(json.dumps(summary, indent=2))
     else:
-        _print_summary(summary, Console())
+        console = Console()
+        _print_summary(summary, console)
+        _print_track_checks(ds.stage("track"), console)
+        _print_texture_drift(ds.stage("textures"), console)
 
 
 def _print_summary(s: dict, console: Console) -> None:
@@ -87,3 +91,30 @@ def _print_summary(s: dict, console: Console) -> None:
     for folder, size in s["disk_usage"].items():
         usage.add_row("(top-level files)" if folder == "." else folder + "/", decimal(size))
     console.print(usage)
+
+
+def _print_track_checks(record: dict | None, console: Console) -> None:
+    """The frames `dyna track` flagged, and those its step-3 guard re-solved or reverted."""
+    summary = (record or {}).get("summary") or {}
+    if "flagged" not in summary:
+        return
+    from cli.track import FLAGGED, frame_list
+
+    flagged = summary["flagged"]
+    line = (f"[yellow]{len(flagged)} frame(s) flagged[/] (residual far above the others) {frame_list(flagged)}; "
+            f"overlays: dyna track DATASET --overlay --overlay-frames {FLAGGED}") if flagged else "no frame flagged"
+    console.print(f"track: {line}; step 3 re-solved {len(summary['step3_resolved'])} frame(s) and gave "
+                  f"{len(summary['step3_fallback'])} frame(s) step 2's pose to keep step 2's fit")
+
+
+def _print_texture_drift(record: dict | None, console: Console) -> None:
+    """How far the texels move between frames (`texture.stability`), and its warning."""
+    summary = (record or {}).get("summary") or {}
+    drift, raw = summary.get("texture_drift"), summary.get("texture_drift_raw")
+    if not drift:
+        return
+    before = f", {raw['median']:.3f} before alignment" if raw else ", not aligned"
+    console.print(f"textures: texel drift {drift['median']:.3f} texel/frame median "
+                  f"(p90 {drift['p90']:.3f}{before})")
+    for warning in summary.get("warnings", []):
+        console.print(f"[yellow]warning:[/] {warning}")

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from cli.common import (
     ADDRESS_HELP,
@@ -31,7 +32,9 @@ def track(
     address: str = typer.Option(None, help=ADDRESS_HELP),
     overlay: bool = typer.Option(False, "--overlay", help="Draw the fitted body over the photos (track/overlay/)."),
     overlay_cameras: str = typer.Option(None, help="Cameras for --overlay, comma-separated (default all)."),
-    overlay_frames: str = typer.Option(None, help="Frames for --overlay, e.g. 0:60:10 (default all)."),
+    overlay_frames: str = typer.Option(
+        None, help="Frames for --overlay, e.g. 0:60:10, or 'flagged' for the frames whose residual "
+                   "stands out (default all)."),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
     wait: bool = typer.Option(False, "--wait", help=WAIT_HELP),
 ) -> None:
@@ -65,14 +68,47 @@ def track(
         f"{summary['frames_markers_interpolated']} frame(s) with interpolated markers, "
         f"{summary['frames_without_points']} without a point cloud"
     )
+    _report_checks(console, summary, dataset)
     if overlay:
         from dynahuman_tools.track.overlay import write_track_overlays
 
+        flagged = overlay_frames == FLAGGED
         written = write_track_overlays(
-            ds, frames=parse_frames(overlay_frames, ds.frames), body_model_path=body_model_path,
+            ds, frames=None if flagged else parse_frames(overlay_frames, ds.frames),
+            body_model_path=body_model_path, flagged=flagged,
             cameras=None if overlay_cameras is None else overlay_cameras.split(","),
         )
-        console.print(f"wrote {len(written)} overlay image(s) to {ds.stage_dir('track') / 'overlay'}")
+        if flagged and not written:
+            console.print("no frame is flagged: no overlay to draw")
+        else:
+            console.print(f"wrote {len(written)} overlay image(s) to {ds.stage_dir('track') / 'overlay'}")
+
+
+FLAGGED = "flagged"
+
+
+def _report_checks(console: Console, summary: dict, dataset: Path) -> None:
+    """What the step-3 guard did, and the frames flagged for a residual far above the others."""
+    parts = []
+    if summary["step3_resolved"]:
+        parts.append(f"{len(summary['step3_resolved'])} frame(s) re-solved with less smoothing "
+                     f"{frame_list(summary['step3_resolved'])}")
+    if summary["step3_fallback"]:
+        parts.append(f"{len(summary['step3_fallback'])} given step 2's pose {frame_list(summary['step3_fallback'])}")
+    if parts:
+        console.print("step 3 kept step 2's fit: " + ", ".join(parts))
+    flagged = summary["flagged"]
+    if flagged:
+        console.print(f"[yellow]{len(flagged)} frame(s) flagged, residual far above the others:[/] "
+                      f"{frame_list(flagged)}; look at them with "
+                      f"`dyna track {escape(str(dataset))} --overlay --overlay-frames {FLAGGED}`")
+
+
+def frame_list(frames: list[int], limit: int = 12) -> str:
+    """'[3, 7, 9]', or the first `limit` frames and how many more."""
+    shown = ", ".join(str(f) for f in frames[:limit])
+    more = f", … (+{len(frames) - limit})" if len(frames) > limit else ""
+    return f"[{shown}{more}]"
 
 
 def register(app: typer.Typer) -> None:

@@ -199,8 +199,9 @@ def test_two_chunk_step3_is_continuous(anny_body, fit_body):
     chunks = []
     for a, b in ranges:
         rows = np.arange(a, b)
-        sub = type(track)(track.frames[rows], track.positions[rows], track.confidence[rows], track.interpolated[rows])
-        chunks.append(fit_step3(fit_body, free, config, noisy.take(rows), shape, sub, [seq.scans[r] for r in rows]))
+        guarded = fit_step3(fit_body, free, config, noisy.take(rows), shape, track.take(rows),
+                            [seq.scans[r] for r in rows], 30.0)
+        chunks.append(guarded.motion)
     blended = blend_chunks(chunks, ranges, 52)
     with torch.no_grad():
         out = anny_body(torch.tensor(blended.pose(), dtype=torch.float32), shape[None],
@@ -220,8 +221,9 @@ def test_free_joints_are_closed_under_parents(anny_body):
     assert {"upperleg01.L", "lowerleg01.R", "upperarm01.L", "lowerarm01.R", "neck01"} <= names
 
 
-def _small_dataset(root, body, frames=14, missing_cloud=(5,), missing_markers=(9,)):
-    """A dataset built by hand: one camera, GT-derived markers and point clouds."""
+def _small_dataset(root, body, frames=14, missing_cloud=(5,), missing_markers=(9,), garbled_markers=()):
+    """A dataset built by hand: one camera, GT-derived markers and point clouds; the markers
+    of `garbled_markers` frames are 8 cm off (a detector gone wrong)."""
     from dynahuman_tools.camera import look_at
     from dynahuman_tools.dataset import Dataset
     from dynahuman_tools.io import write_npz
@@ -236,6 +238,8 @@ def _small_dataset(root, body, frames=14, missing_cloud=(5,), missing_markers=(9
     markers = seq.markers.copy()
     for f in missing_markers:
         markers[f, :, 3] = 0.0
+    for f in garbled_markers:
+        markers[f, :, :3] += 0.08 * np.random.default_rng(f).choice([-1.0, 1.0], markers[f, :, :3].shape) / np.sqrt(3)
     write_npz(root / "markers" / "markers3d.npz", frames=seq.frames, markers=markers,
               names=np.array(_names(body)), layout=np.array(LAYOUT))
     for f in range(frames):
@@ -250,7 +254,7 @@ def test_track_stage_end_to_end(anny_body, tmp_path):
     from dynahuman_tools.dataset import Dataset
     from dynahuman_tools.track import export_meshes, read_track_result, track
 
-    ds, seq = _small_dataset(tmp_path / "ds", anny_body)
+    ds, seq = _small_dataset(tmp_path / "ds", anny_body, garbled_markers=(12,))
     config = TrackConfig(step1_iterations=90, shape_points_frames=3, shape_points_iterations=10,
                          step2_iterations=8, step2_rounds=2, step2_batch=5, step3_iterations=8,
                          step3_rounds=1, chunk_frames=8, chunk_overlap=2)
@@ -274,7 +278,16 @@ def test_track_stage_end_to_end(anny_body, tmp_path):
     assert mpjpe < 30, mpjpe
     record = Dataset.open(tmp_path / "ds").stage("track")
     assert record["status"] == "done" and record["summary"]["chunks"] == 2
-    assert record["params"]["config"]["chunk_frames"] == 8
+    assert record["params"]["config"]["chunk_frames"] == 8 and record["params"]["fps"] == 30.0
+    # the frame with garbled markers is flagged, in body.npz, the record and `dyna info`
+    assert list(np.flatnonzero(result.flags["frames_flagged"])) == [12]
+    assert record["summary"]["flagged"] == [12]
+    guarded = set(record["summary"]["step3_resolved"]) | set(record["summary"]["step3_fallback"])
+    assert guarded == set(np.flatnonzero(result.flags["frames_step3_resolved"] | result.flags["frames_step3_fallback"]))
+    for kind in ("markers", "points"):  # the guard's limit; NaN where a frame has no such residual
+        step2 = result.residuals[f"residual_{kind}_step2"]
+        assert not (result.residuals[f"residual_{kind}_step3"] > np.maximum(1.25 * step2, step2 + 0.003) + 1e-6).any()
+    _assert_info_shows_flagged(tmp_path / "ds", [12])
 
     again = track(Dataset.open(tmp_path / "ds"), config, progress=False)
     assert [again.steps[s].skipped for s in ("step1", "step2", "step3")] == [1, 3, 2]
@@ -291,6 +304,21 @@ def test_track_stage_end_to_end(anny_body, tmp_path):
         out = anny_body(torch.tensor(result.pose[13:]), torch.tensor(result.shape)[None],
                         torch.tensor(result.transl[13:]))
     assert np.abs(np.sort(xyz[:, 2])[[0, -1]] - np.sort(out.vertices[0, :, 2].numpy())[[0, -1]]).max() < 1e-5
+
+
+def _assert_info_shows_flagged(root, frames):
+    import typer
+    from typer.testing import CliRunner
+
+    import cli.info
+
+    app = typer.Typer()
+    cli.info.register(app)
+    app.command("noop", hidden=True)(lambda: None)  # keep `info` a named subcommand
+    result = CliRunner().invoke(app, ["info", str(root)], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    assert f"track: {len(frames)} frame(s) flagged" in result.output
+    assert str(frames) in result.output and "--overlay-frames flagged" in result.output
 
 
 def test_track_stage_bad_inputs(anny_body, tmp_path):
@@ -332,6 +360,7 @@ def test_track_overlay_draws_the_body_over_the_photos(synth_test_dataset, tmp_pa
 
     import cv2
 
+    from dynahuman_tools.io import read_npz, write_npz
     from dynahuman_tools.markers.stage import MarkersConfig, run_markers
     from dynahuman_tools.track import track
     from dynahuman_tools.track.overlay import write_track_overlays
@@ -340,8 +369,16 @@ def test_track_overlay_draws_the_body_over_the_photos(synth_test_dataset, tmp_pa
     shutil.copytree(synth_test_dataset, root)
     ds = Dataset.open(root)
     run_markers(ds, MarkersConfig(detector="gt"), progress=False)
+    # a detector gone wrong on one frame: its markers scattered by 8 cm, so it gets flagged
+    markers_file = root / "markers" / "markers3d.npz"
+    arrays = read_npz(markers_file, fix="-")
+    bad = len(ds.frames) - 2
+    arrays["markers"][bad, :, :3] += 0.08 * np.random.default_rng(0).choice([-1.0, 1.0], (arrays["markers"].shape[1], 3))
+    write_npz(markers_file, **arrays)
     assert track(Dataset.open(root), progress=False).ok
     cam, frame = ds.camera_names[0], ds.frames[0]
+    flagged = write_track_overlays(Dataset.open(root), cameras=[cam], flagged=True)
+    assert flagged == [root / "track" / "overlay" / cam / f"{ds.frames[bad]:06d}.jpg"]
     written = write_track_overlays(Dataset.open(root), frames=[frame], cameras=[cam])
     assert written == [root / "track" / "overlay" / cam / f"{frame:06d}.jpg"]
     drawn = cv2.imread(str(written[0]))[..., ::-1].astype(int)
@@ -352,3 +389,216 @@ def test_track_overlay_draws_the_body_over_the_photos(synth_test_dataset, tmp_pa
     assert changed[mask].mean() > 0.5 and changed[~mask].mean() < 0.05
     with pytest.raises(StageError, match="not in the dataset"):
         write_track_overlays(Dataset.open(root), cameras=["nope"])
+
+
+# ---- issue 18: physical-unit smoothing, the step-3 guard, flagged frames -------------------
+
+def _sampled_joints(fps: float, seconds: float = 2.0) -> torch.Tensor:
+    """[F, 3, 3] three 'joints' on one continuous trajectory (sinusoids of 0.7–1.3 Hz, 5–20 cm)."""
+    t = np.arange(0.0, seconds, 1.0 / fps)[:, None, None]
+    freq = np.array([0.7, 1.0, 1.3])[:, None]
+    amplitude = np.array([0.2, 0.1, 0.05])[:, None]
+    phase = np.arange(9).reshape(3, 3)
+    return torch.tensor(amplitude * np.sin(2 * np.pi * freq * t + phase), dtype=torch.float32)
+
+
+def test_acceleration_term_is_per_second_squared():
+    from dynahuman_tools.track.losses import acceleration
+
+    for scale in (float("inf"), 1.0):  # quadratic, and Charbonnier well inside its linear part
+        low, high = (float(acceleration(_sampled_joints(fps), fps, scale)) for fps in (15.0, 60.0))
+        assert abs(low / high - 1) < 0.03, (scale, low, high)
+    # At 30 fps the quadratic part (Charbonnier well below its scale) with τ = 1/30 s is the
+    # frame-unit term (weight 1) that step 3 was tuned with.
+    values = _sampled_joints(30.0)
+    frame_units = (values[2:] - 2 * values[1:-1] + values[:-2]).square().sum(-1).mean()
+    physical = TrackConfig().smooth_joints ** 4 * acceleration(values, 30.0, float("inf"))
+    assert torch.isclose(physical, frame_units, rtol=1e-4), (physical, frame_units)
+    small = 1e-3 * values  # ≤ 4 mm/s²: Charbonnier is quadratic there
+    assert torch.isclose(acceleration(small, 30.0, TrackConfig().accel_scale), acceleration(small, 30.0, float("inf")),
+                         rtol=1e-4)
+
+
+def _residuals(body, config, shape, motion, track, scans):
+    from dynahuman_tools.track.evaluate import residuals
+    from dynahuman_tools.track.guard import Residuals
+
+    return Residuals.of(*residuals(body, config.layout, shape.numpy(), motion.pose(), motion.transl, track, scans))
+
+
+def _step2_near_truth(fit_body, config, seq, track, seed=0):
+    """Step 2 from the true pose perturbed by ~3°: what step 1 gives, without its cost."""
+    free = free_joints(fit_body.body, LAYOUT)
+    noise = np.random.default_rng(seed).normal(0.0, 0.05, seq.pose.shape)
+    start = Motion.from_pose(seq.pose + noise, seq.transl)
+    return fit_step2(fit_body, free, config, start, torch.as_tensor(seq.shape), track, seq.scans)
+
+
+def test_body_smoothing_terms_are_the_same_in_seconds_at_15_and_60_fps(anny_body, fit_body):
+    # Issue 18's swing (arms, elbow, knee, turning root) at 1 Hz as one continuous motion,
+    # sampled at 15 and at 60 fps over one period of inner frames: every temporal term of
+    # the fit costs the same (up to the 3 % by which a second difference at 15 fps
+    # underestimates a 1 Hz acceleration), so the trade-off against the data terms
+    # (means over frames too) is the same in seconds.
+    from dynahuman_tools.track.fit import BodyFit, Observations, Smoothing
+    from dynahuman_tools.track.synthetic import clip_sequence, swing_clip
+
+    free = free_joints(anny_body, LAYOUT)
+    config = TrackConfig()
+
+    def terms(fps):
+        seq = clip_sequence(anny_body, swing_clip(int(fps) + 2, fps, frequency=1.0), marker_noise=0.0, points=10)
+        obs = Observations(torch.from_numpy(seq.markers[..., :3]), torch.from_numpy(seq.markers[..., 3]))
+        fit = BodyFit(fit_body, free, config, Motion.from_pose(seq.pose, seq.transl), torch.as_tensor(seq.shape),
+                      obs, smoothing=Smoothing(fps))
+        with torch.no_grad():
+            _, parts = fit.objective(optimize_shape=False, marker_scale=config.marker_scale, use_points=False)
+        return parts
+
+    low, high = terms(15.0), terms(60.0)
+    for name in ("smooth_joints", "smooth_root"):
+        assert low[name] > 1e-6 and abs(low[name] / high[name] - 1) < 0.05, (name, low[name], high[name])
+
+
+def test_guard_keeps_step2_fit_on_fast_motion(anny_body, fit_body):
+    # Issue 18's capture: arms swinging ±35° at 2.5 Hz, elbow, knee, root turning; 12 frames
+    # at 30 fps, 1 cm marker noise.
+    from dynahuman_tools.track.fit import Smoothing
+    from dynahuman_tools.track.guard import breaches
+    from dynahuman_tools.track.step2 import refine
+    from dynahuman_tools.track.synthetic import clip_sequence, swing_clip
+
+    config = TrackConfig()
+    seq = clip_sequence(anny_body, swing_clip(12, 30.0), marker_noise=0.01, points=1000, seed=1)
+    track = fill_missing_markers(seq.frames, seq.markers[..., :3], seq.markers[..., 3], config)
+    shape = torch.as_tensor(seq.shape)
+    free = free_joints(anny_body, LAYOUT)
+    step2 = _step2_near_truth(fit_body, config, seq, track)
+    reference = _residuals(anny_body, config, shape, step2, track, seq.scans)
+    # Step 3 as it was: the same weights at 30 fps, quadratic in the acceleration, unguarded.
+    quadratic = TrackConfig(accel_scale=float("inf"), root_accel_scale=float("inf"))
+    before = refine(fit_body, free, quadratic, step2, shape, track, seq.scans, smoothing=Smoothing(30.0),
+                    rounds=config.step3_rounds, iterations=config.step3_iterations)
+    assert breaches(_residuals(anny_body, config, shape, before, track, seq.scans), reference, config).any()
+
+    guarded = fit_step3(fit_body, free, config, step2, shape, track, seq.scans, 30.0, reference)
+    after = _residuals(anny_body, config, shape, guarded.motion, track, seq.scans)
+    assert not breaches(after, reference, config).any()
+    assert np.allclose(after.markers, guarded.residuals.markers, atol=1e-5)
+    assert guarded.fallback.sum() <= 2  # re-solving, not step 2's poses, keeps the fit
+    assert _mpjpe_mm(anny_body, guarded.motion, seq.shape, seq.joints) < _mpjpe_mm(anny_body, before, seq.shape,
+                                                                                    seq.joints)
+    # The guard on its own (quadratic smoothing) holds the fit too, by re-solving frames.
+    held = fit_step3(fit_body, free, quadratic, step2, shape, track, seq.scans, 30.0, reference)
+    assert held.retries.any() and held.fallback.sum() <= 2
+    assert not breaches(_residuals(anny_body, config, shape, held.motion, track, seq.scans), reference, config).any()
+
+
+def _joint_jitter(body, motion, shape, gt_joints, fps):
+    """Mean ‖acceleration‖ (m/s²) of the joint error, est − GT: what smoothing should remove."""
+    with torch.no_grad():
+        out = body(torch.tensor(motion.pose(), dtype=torch.float32), torch.as_tensor(shape)[None],
+                   torch.tensor(motion.transl, dtype=torch.float32))
+    error = out.joints.numpy() - gt_joints
+    return float(np.linalg.norm((error[2:] - 2 * error[1:-1] + error[:-2]) * fps ** 2, axis=-1).mean())
+
+
+def test_step3_halves_joint_jitter(anny_body, fit_body):
+    # 1 cm marker noise plus jittery detections: in every 5th frame three markers jump 3 cm.
+    config = TrackConfig()
+    seq = synthetic_sequence(anny_body, 30, ("walk",), marker_noise=0.01, points=1000, seed=4)
+    rng = np.random.default_rng(4)
+    for f in range(0, 30, 5):
+        jump = rng.normal(0.0, 1.0, (3, 3))
+        seq.markers[f, rng.choice(seq.markers.shape[1], 3, replace=False), :3] += (
+            0.03 * jump / np.linalg.norm(jump, axis=1, keepdims=True))
+    track = fill_missing_markers(seq.frames, seq.markers[..., :3], seq.markers[..., 3], config)
+    step2 = _step2_near_truth(fit_body, config, seq, track)
+    step3 = fit_step3(fit_body, free_joints(anny_body, LAYOUT), config, step2, torch.as_tensor(seq.shape), track,
+                      seq.scans, 30.0).motion
+    before = _joint_jitter(anny_body, step2, seq.shape, seq.joints, 30.0)
+    after = _joint_jitter(anny_body, step3, seq.shape, seq.joints, 30.0)
+    assert before / after >= 2.0, (before, after)
+
+
+def _translation_motion(offsets):
+    """A motion that only translates: [F] x offsets (m), identity rotations."""
+    frames = len(offsets)
+    return Motion(np.tile(np.eye(3), (frames, 1, 1)), np.zeros((frames, 2, 3)),
+                  np.stack([offsets, np.zeros(frames), np.zeros(frames)], 1))
+
+
+def _x_residuals(truth):
+    """evaluate(motion, rows) for the guard: marker residual = |x − truth|, no points."""
+    from dynahuman_tools.track.guard import Residuals
+
+    def evaluate(motion, rows):
+        return Residuals(np.abs(motion.transl[rows, 0] - truth[rows]), np.full(len(rows), np.nan))
+
+    return evaluate
+
+
+def test_guard_resolves_with_relaxed_weights_around_bad_frames():
+    from dynahuman_tools.track.guard import Residuals, keep_step2_fit
+
+    config = TrackConfig()
+    truth = np.zeros(20)
+    step2 = _translation_motion(np.full(20, 0.01))  # 10 mm everywhere: the limit is 13 mm
+    step3 = _translation_motion(np.where(np.arange(20) == 9, 0.03, 0.005))
+    calls = []
+
+    def solve(rows, start, relax, hold):  # a solver that fits the data once smoothing is relaxed
+        calls.append((rows.copy(), relax.copy(), hold.copy()))
+        fitted = start.transl[:, 0].copy()
+        fitted[relax < 1] = truth[rows][relax < 1]
+        return _translation_motion(fitted)
+
+    guarded = keep_step2_fit(step2, step3, Residuals(np.full(20, 0.01), np.full(20, np.nan)), solve,
+                             _x_residuals(truth), config)
+    assert len(calls) == 1
+    rows, relax, hold = calls[0]
+    # frame 9 and its neighbours relaxed ×0.1, 3 more frames free each side, 2 held beyond
+    assert list(rows) == list(range(3, 16)) and list(rows[hold]) == [3, 4, 14, 15]
+    assert list(rows[relax < 1]) == [8, 9, 10] and np.allclose(relax[relax < 1], config.guard_relax)
+    assert list(np.flatnonzero(guarded.retries)) == [9] and not guarded.fallback.any()
+    assert np.nanmax(guarded.residuals.markers) <= 0.013
+
+
+def test_guard_falls_back_to_step2_with_a_ramp():
+    from dynahuman_tools.track.guard import Residuals, keep_step2_fit
+
+    config = TrackConfig()
+    truth = np.zeros(20)
+    step2 = _translation_motion(np.full(20, 0.01))
+    step3 = _translation_motion(np.where((np.arange(20) >= 9) & (np.arange(20) <= 10), 0.05, 0.0))
+    calls = []
+
+    def stubborn(rows, start, relax, hold):  # keeps the bad frames bad whatever the weights
+        calls.append(relax.copy())
+        return step3.take(rows)
+
+    guarded = keep_step2_fit(step2, step3, Residuals(np.full(20, 0.01), np.full(20, np.nan)), stubborn,
+                             _x_residuals(truth), config)
+    assert len(calls) == config.guard_retries
+    assert np.allclose(calls[-1][calls[-1] < 1].min(), config.guard_relax ** config.guard_retries)
+    assert list(np.flatnonzero(guarded.fallback)) == [9, 10]
+    x = guarded.motion.transl[:, 0]
+    assert np.allclose(x[9:11], 0.01)  # step 2's pose
+    assert np.allclose(x[[7, 8, 11, 12]], [0.01 / 3, 0.02 / 3, 0.02 / 3, 0.01 / 3])  # ramps
+    assert np.nanmax(guarded.residuals.markers) <= 0.013
+
+
+def test_flagged_frames_stand_out_and_pass_the_floor():
+    from dynahuman_tools.track.evaluate import flagged_frames
+
+    rng = np.random.default_rng(0)
+    markers = 0.015 + 0.002 * rng.standard_normal(40)
+    markers[7] = 0.06  # far above the others and above the 30 mm floor
+    markers[20] = 0.028  # above median + 5 MAD, below the floor
+    markers[30] = np.nan  # no markers seen
+    points = 0.004 + 0.0005 * rng.standard_normal(40)
+    points[33] = 0.02
+    points[5] = np.nan
+    flagged = flagged_frames(markers, points, TrackConfig())
+    assert list(np.flatnonzero(flagged)) == [7, 33]
+    assert not flagged_frames(np.full(5, 0.02), np.full(5, np.nan), TrackConfig()).any()

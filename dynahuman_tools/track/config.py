@@ -1,13 +1,19 @@
 """All weights and iteration counts of the three tracking steps (saved in the stage record).
 
-Every loss term is a mean of squared metres (markers, points) or of squared radians /
-finite differences (priors, smoothness), so the weights compare directly; the objective
-is scaled by `objective_scale` only to keep L-BFGS's tolerances away from float32 noise.
+Every data term is a mean of (robust) squared metres (markers, points), every prior one of
+squared radians, and every smoothness term a time scale τ⁴ (s⁴) times a mean of robust squared
+accelerations (m²/s⁴, rad²/s⁴), i.e. of squared lengths τ²·a: the weights compare directly,
+and the smoothing is the same in seconds at any frame rate. The objective is scaled by
+`objective_scale` only to keep L-BFGS's tolerances away from float32 noise.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
+
+# The smoothness weights were tuned in frame units at 30 fps (1 for joints and translation
+# per frame², 0.05 for the root rotation matrix rows): τ = (weight)^¼ / 30 s keeps them.
+TUNED_FPS = 30.0
 
 
 @dataclass(frozen=True)
@@ -32,8 +38,18 @@ class TrackConfig:
         pose_prior: weight of Σ‖θ_j‖² over the free local joints.
         joint_limit / joint_limit_weight: angle (rad) beyond which a joint's rotation costs
         `joint_limit_weight · (|θ| − limit)²`.
-        smooth_joints, smooth_transl, smooth_root: weights of the acceleration of posed
-        joints (m), translation (m) and root rotation matrices.
+        smooth_joints, smooth_transl, smooth_root: time scales τ (s) of the temporal terms,
+        on the accelerations a of the posed joints (m/s²), of the translation (m/s²) and of
+        the root rotation (rad/s²: ‖R̈‖_F/√2, i.e. √(θ̈² + θ̇⁴) for a turn by θ about a fixed
+        axis), computed with the dataset's fps. Each term is τ⁴ · mean ρ(‖a‖²): τ²·a is a
+        length (an angle) weighed against the data residuals, the same at any frame rate
+        (the frame-unit weights used before smoothed a 15 fps capture 16× harder than a
+        30 fps one). The defaults are those frame-unit weights as tuned at 30 fps.
+        accel_scale / root_accel_scale: Charbonnier scale of those terms (m/s², rad/s²), the
+        boundary between jitter and motion: below it accelerations are smoothed
+        quadratically, above it their pull grows only linearly and real fast motion is left
+        to the data terms. 10 m/s² (about 1 g): the jitter left in a smoothed fit is a few
+        m/s², a walking hand reaches ~15, wrists swinging ±35° at 2.5 Hz 45–70.
     Steps 2 and 3 (markers + point clouds)
         point_scale: Geman–McClure scale (m) of the point-to-plane terms.
         points_weight: weight of each direction (scan→body, body→scan).
@@ -42,6 +58,15 @@ class TrackConfig:
         step2_batch: frames per step-2 unit (solved together, independently per frame).
         step3_rounds / step3_iterations: the same for step 3.
         chunk_frames / chunk_overlap: step-3 chunks and their overlap (frames).
+    The step-3 guard (step 3 must keep step 2's fit, `guard.py`)
+        guard_ratio / guard_margin: a frame's step-3 marker or point residual may reach
+        max(guard_ratio × its step-2 value, step-2 value + guard_margin (m)).
+        guard_retries / guard_relax: frames above it are re-solved up to `guard_retries`
+        times, their temporal weights × `guard_relax` each time, then take step 2's pose.
+    Flagged frames (`frames_flagged` in body.npz)
+        flag_mads: a frame is flagged when its final residual exceeds the median by this
+        many (normal-scaled) median absolute deviations over the frames, and also
+        flag_floor_markers / flag_floor_points (m).
     """
 
     layout: str = "coco17_feet"
@@ -62,9 +87,11 @@ class TrackConfig:
     pose_prior: float = 2e-6
     joint_limit: float = 2.6
     joint_limit_weight: float = 1.0
-    smooth_joints: float = 1.0
-    smooth_transl: float = 1.0
-    smooth_root: float = 0.05
+    smooth_joints: float = 1.0 / TUNED_FPS
+    smooth_transl: float = 1.0 / TUNED_FPS
+    smooth_root: float = (0.05 * 2 / 3) ** 0.25 / TUNED_FPS  # rows' mean → ‖·‖_F²/2: × 2/3
+    accel_scale: float = 10.0
+    root_accel_scale: float = 20.0
 
     point_scale: float = 0.03
     points_weight: float = 0.5
@@ -76,6 +103,13 @@ class TrackConfig:
     step3_iterations: int = 15
     chunk_frames: int = 120
     chunk_overlap: int = 20
+    guard_ratio: float = 1.25
+    guard_margin: float = 0.003
+    guard_retries: int = 3
+    guard_relax: float = 0.1
+    flag_mads: float = 5.0
+    flag_floor_markers: float = 0.03
+    flag_floor_points: float = 0.012
 
     objective_scale: float = 1e4
     seed: int = 0

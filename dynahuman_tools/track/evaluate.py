@@ -1,4 +1,5 @@
-"""Per-frame residuals of a fitted motion, with the full body model (what goes in files)."""
+"""Per-frame residuals of a fitted motion, with the full body model (what goes in files),
+and the frames whose residual stands out from the others."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from dynahuman_tools.body import BodyModel
+from dynahuman_tools.track.config import TrackConfig
 from dynahuman_tools.track.io import MarkerTrack, Scan
 from dynahuman_tools.track.kinematics import vertex_normals
 
@@ -49,3 +51,55 @@ def residuals(body: BodyModel, layout: str, shape: np.ndarray, pose: np.ndarray,
             along = ((scan.points - vertices[nearest]) * normals[nearest]).sum(1)
             point_res[frame] = float(np.median(np.abs(along)))
     return marker_res, point_res
+
+
+# Anny bones (by name prefix) of each body part group of the tracking benchmark; the
+# groups cover every bone, so every vertex lands in exactly one group.
+ANNY_PART_BONES = {
+    "head": ("neck", "head", "eye"),
+    "torso": ("root", "pelvis", "spine", "clavicle", "shoulder"),
+    "upper_arms": ("upperarm",),
+    "lower_arms": ("lowerarm",),
+    "hands": ("wrist", "metacarpal", "finger"),
+    "thighs": ("upperleg",),
+    "shins": ("lowerleg",),
+    "feet": ("foot", "toe"),
+}
+
+
+def body_part_vertices(body: BodyModel) -> dict[str, np.ndarray]:
+    """Group → indices [N_g] of the vertices whose dominant skinning bone is in that group
+    (`ANNY_PART_BONES`); the groups partition the V vertices of an Anny body.
+
+    Raises ValueError naming a bone that no group claims (e.g. a body that is not Anny).
+    """
+    group_of_bone = []
+    for bone in body.joint_names:
+        groups = [g for g, prefixes in ANNY_PART_BONES.items() if bone.startswith(prefixes)]
+        if len(groups) != 1:
+            raise ValueError(f"bone '{bone}' of body model '{body.name}' is in {len(groups)} part "
+                             f"groups of {sorted(ANNY_PART_BONES)}; the grouping is Anny's")
+        group_of_bone.append(groups[0])
+    dominant = body.lbs_weights.argmax(dim=1).numpy()
+    names = np.array(group_of_bone)[dominant]
+    return {group: np.flatnonzero(names == group) for group in ANNY_PART_BONES}
+
+
+def outliers(values: np.ndarray, mads: float, floor: float) -> np.ndarray:
+    """[F] bool: values [F] above `median + mads × MAD` (the MAD scaled by 1.4826 to a normal
+    σ) and above `floor`; NaN never is. The floor keeps a uniformly good fit (MAD ~ 0) from
+    flagging frames a millimetre above the others."""
+    finite = np.isfinite(values)
+    if not finite.any():
+        return np.zeros(len(values), bool)
+    median = float(np.median(values[finite]))
+    mad = 1.4826 * float(np.median(np.abs(values[finite] - median)))
+    threshold = max(median + mads * mad, floor)
+    return np.nan_to_num(values, nan=-np.inf) > threshold
+
+
+def flagged_frames(markers: np.ndarray, points: np.ndarray, config: TrackConfig) -> np.ndarray:
+    """[F] bool: frames whose final marker or point residual [F] (m) is an outlier among
+    the frames (`outliers` with `config.flag_mads` and the per-term floors)."""
+    return (outliers(markers, config.flag_mads, config.flag_floor_markers)
+            | outliers(points, config.flag_mads, config.flag_floor_points))

@@ -3,12 +3,14 @@
 Parameters per frame: the global rotation as a small axis-angle `delta` applied to a fixed
 base rotation (`R = exp(delta) R_base`, so a person turning round never crosses the
 axis-angle singularity at π), the local axis-angles of the free joints, the translation;
-optionally one shape for all frames. Smoothness acts on posed joints, translation and
-root rotation matrices, which are continuous whatever the rotation's size.
+optionally one shape for all frames. Smoothness acts on the accelerations (per second², from
+the capture's frame rate) of posed joints, translation and root rotation matrices, which are
+continuous whatever the rotation's size.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +50,12 @@ class Motion:
     def take(self, rows: np.ndarray) -> Motion:
         return Motion(self.root[rows], self.local[rows], self.transl[rows])
 
+    def put(self, rows: np.ndarray, other: Motion) -> Motion:
+        """A copy with `rows` replaced by `other`'s frames (one per row)."""
+        root, local, transl = self.root.copy(), self.local.copy(), self.transl.copy()
+        root[rows], local[rows], transl[rows] = other.root, other.local, other.transl
+        return Motion(root, local, transl)
+
 
 @dataclass
 class Observations:
@@ -59,20 +67,46 @@ class Observations:
     scans: losses.ScanCorrespondences | None = None
 
 
+@dataclass(frozen=True)
+class Smoothing:
+    """The temporal terms of a fit of consecutive frames sampled at `fps` (Hz).
+
+    relax: [F] factors on the temporal weights per frame (None: all 1). An acceleration
+    sample spans three frames and takes the smallest of their factors, so relaxing a frame
+    lowers every term its pose appears in.
+    robust: Charbonnier on the accelerations (`accel_scale`); False: quadratic (step 1).
+    """
+
+    fps: float
+    relax: np.ndarray | None = None
+    robust: bool = True
+
+    def sample_weights(self, frames: int) -> Tensor | None:
+        """[frames − 2] weights of the acceleration samples (centred on frames 1..F−2), or None."""
+        if self.relax is None or frames < 3:
+            return None
+        relax = np.asarray(self.relax, dtype=np.float64)
+        return torch.tensor(np.minimum(np.minimum(relax[:-2], relax[1:-1]), relax[2:]), dtype=torch.float32)
+
+
 class BodyFit:
     """Fit `motion` (and optionally `shape`) of B frames to `observations`.
 
-    temporal: the frames are consecutive and the smoothness terms apply; otherwise each
+    smoothing: the frames are consecutive and these temporal terms apply; None: each
     frame is independent (they are still solved together, as one batch).
+    hold: [B] bool frames that keep their pose (they still enter the temporal terms, so
+    the others join them smoothly).
     """
 
     def __init__(self, fit_body: FitBody, free: Tensor, config: TrackConfig, motion: Motion,
-                 shape: Tensor, observations: Observations, *, temporal: bool):
+                 shape: Tensor, observations: Observations, *, smoothing: Smoothing | None,
+                 hold: np.ndarray | None = None):
         self.fit_body = fit_body
         self.free = free
         self.config = config
         self.obs = observations
-        self.temporal = temporal
+        self.smoothing = smoothing
+        self.hold = None if hold is None or not np.any(hold) else torch.from_numpy(np.asarray(hold, bool))
         dtype = torch.float32
         self.root_base = torch.tensor(motion.root, dtype=dtype)
         self.delta = torch.zeros(len(motion.root), 3, dtype=dtype, requires_grad=True)
@@ -127,16 +161,28 @@ class BodyFit:
         parts["joint_limit"] = cfg.joint_limit_weight * priors.joint_limit(self.local, cfg.joint_limit).mean()
         if optimize_shape:
             parts["shape_prior"] = cfg.shape_prior * priors.shape_prior(self.shape, self.default_shape)
-        if self.temporal and smooth:
-            parts["smooth_joints"] = cfg.smooth_joints * losses.acceleration(joints)
-            parts["smooth_transl"] = cfg.smooth_transl * losses.acceleration(self.transl)
-            parts["smooth_root"] = cfg.smooth_root * losses.acceleration(rotations[:, 0])
+        if self.smoothing is not None and smooth:
+            parts.update(self.temporal_terms(joints, rotations[:, 0]))
         if use_points and self.obs.scans is not None:
             points, normals = self.fit_body.surface(transforms, rest)
             to_scan, to_body = self.obs.scans.terms(points, normals, cfg.point_scale)
             parts["points"] = cfg.points_weight * (to_scan + to_body).mean()
         total = sum(parts.values())
         return total, {k: float(v.detach()) for k, v in parts.items()}
+
+    def temporal_terms(self, joints: Tensor, root: Tensor) -> dict[str, Tensor]:
+        """Weighted robust accelerations of the posed joints [B, J, 3] (m/s²), the translation
+        (m/s²) and the root rotation matrices [B, 3, 3] (rad/s², see `root_acceleration_values`)."""
+        cfg = self.config
+        fps = self.smoothing.fps
+        weights = self.smoothing.sample_weights(len(joints))
+        scale, root_scale = (cfg.accel_scale, cfg.root_accel_scale) if self.smoothing.robust else (math.inf, math.inf)
+        return {
+            "smooth_joints": cfg.smooth_joints ** 4 * losses.acceleration(joints, fps, scale, weights),
+            "smooth_transl": cfg.smooth_transl ** 4 * losses.acceleration(self.transl[:, None], fps, scale, weights),
+            "smooth_root": cfg.smooth_root ** 4 * losses.acceleration(
+                root_acceleration_values(root), fps, root_scale, weights),
+        }
 
     def solve(self, iterations: int, *, optimize_shape: bool = False, optimize_pose: bool = True,
               marker_scale: float | None = None, use_points: bool = False,
@@ -161,6 +207,10 @@ class BodyFit:
             total.backward()
             for p in params:  # L-BFGS flattens gradients with view(); index_copy's may be strided
                 p.grad = p.grad.contiguous()
+            if self.hold is not None:
+                for p in (self.delta, self.transl, self.local):
+                    if p.grad is not None:
+                        p.grad[self.hold] = 0.0
             return total
 
         if iterations > 0:
@@ -186,6 +236,22 @@ class BodyFit:
             with torch.no_grad():
                 self.shape.clamp_(*self.bounds)
         self._rest = None
+
+
+def blend_motions(a: Motion, b: Motion, weight: np.ndarray) -> Motion:
+    """Per frame `(1 − w) a + w b` with weight [F] in [0, 1]: local axis-angles and translations
+    linearly, root rotations as the nearest rotation to the blended matrices."""
+    w = np.asarray(weight, np.float64)
+    root = (1 - w)[:, None, None] * a.root + w[:, None, None] * b.root
+    local = (1 - w)[:, None, None] * a.local + w[:, None, None] * b.local
+    transl = (1 - w)[:, None] * a.transl + w[:, None] * b.transl
+    return Motion(nearest_rotation(root), local, transl)
+
+
+def root_acceleration_values(root: Tensor) -> Tensor:
+    """[B, 3, 3] rotation matrices → [B, 1, 9] values whose acceleration has the norm
+    ‖R̈‖_F / √2: for a turn about a fixed axis by θ(t) that is √(θ̈² + θ̇⁴), in rad/s²."""
+    return root.reshape(len(root), 1, 9) / math.sqrt(2.0)
 
 
 def nearest_rotation(matrices: np.ndarray) -> np.ndarray:

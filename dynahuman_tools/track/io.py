@@ -9,6 +9,10 @@
     residual_points_step{2,3} [F] median |point-to-plane| distance scan → body (m), NaN without a cloud
     markers_interpolated [F, K] uint8     frames_markers_interpolated [F] uint8
     frames_without_points [F] uint8
+    frames_step3_resolved [F] uint8  re-solved with less smoothing to keep step 2's fit (guard.py)
+    frames_step3_fallback [F] uint8  given step 2's pose instead (neighbours blended)
+    frames_flagged [F] uint8  final marker or point residual far above the other frames'
+        (evaluate.flagged_frames); `dyna track --overlay --overlay-frames flagged` draws them
 """
 
 from __future__ import annotations
@@ -50,6 +54,9 @@ class MarkerTrack:
     def frames_interpolated(self) -> np.ndarray:
         """[F] bool: frames with at least one interpolated marker."""
         return self.interpolated.any(1)
+
+    def take(self, rows: np.ndarray) -> MarkerTrack:
+        return MarkerTrack(self.frames[rows], self.positions[rows], self.confidence[rows], self.interpolated[rows])
 
 
 def read_markers(path: Path, frames: list[int], names: list[str], config: TrackConfig) -> MarkerTrack:

@@ -1,8 +1,10 @@
-"""Data and smoothness terms of the body fit (per frame, in squared metres).
+"""Data and smoothness terms of the body fit (per frame).
 
-Robustness: squared residuals pass through Geman–McClure, `ρ(r²) = s² r² / (r² + s²)`,
+Robustness: squared data residuals (m²) pass through Geman–McClure, `ρ(r²) = s² r² / (r² + s²)`,
 quadratic below the scale `s` and bounded by `s²` above it, so a wrong marker or a stray
-point costs at most as much as a residual of about `s`.
+point costs at most as much as a residual of about `s`. Squared accelerations pass through
+Charbonnier, quadratic below its scale (jitter, smoothed away) and linear above it (real fast
+motion, whose pull on the fit is bounded so the data terms keep it).
 """
 
 from __future__ import annotations
@@ -34,16 +36,25 @@ def point_to_plane_term(points: Tensor, targets: Tensor, normals: Tensor, valid:
     return robust.sum(1) / valid.sum(1).clamp_min(1)
 
 
-def acceleration(values: Tensor) -> Tensor:
-    """[F, ...] → scalar mean over frames of ‖x_{f+1} − 2 x_f + x_{f−1}‖² (summed over the
-    rest, averaged over joints for [F, J, 3]); 0 for fewer than 3 frames."""
+def charbonnier(squared: Tensor, scale: float) -> Tensor:
+    """Elementwise ρ(r²) = 2 s² (√(1 + r²/s²) − 1) of squared values with scale `s`: r² for
+    r ≪ s, growing like 2 s r above it (written in a form without cancellation near 0)."""
+    return 2.0 * squared / (1.0 + torch.sqrt(1.0 + squared / (scale * scale)))
+
+
+def acceleration(values: Tensor, fps: float, scale: float, weights: Tensor | None = None) -> Tensor:
+    """[F, N, D] values sampled at `fps` Hz (N items of D coordinates: the joints, or one
+    translation) → scalar mean over the F − 2 inner frames and the N items of
+    `charbonnier(‖a‖², scale)`, with a = (x_{f+1} − 2 x_f + x_{f−1}) · fps² the acceleration
+    in units/s² (`scale` in the same units). weights: [F − 2] factors per inner frame.
+    0 for fewer than 3 frames."""
     if values.shape[0] < 3:
         return values.sum() * 0.0
-    second = values[2:] - 2 * values[1:-1] + values[:-2]
-    squared = second.square().reshape(second.shape[0], -1)
-    if values.dim() == 3:
-        return squared.sum(1).mean() / values.shape[1]
-    return squared.sum(1).mean()
+    second = (values[2:] - 2 * values[1:-1] + values[:-2]) * (fps * fps)
+    per_frame = charbonnier(second.square().sum(-1), scale).mean(-1)
+    if weights is not None:
+        per_frame = per_frame * weights
+    return per_frame.mean()
 
 
 class ScanCorrespondences:

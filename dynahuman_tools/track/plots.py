@@ -12,7 +12,8 @@ from dynahuman_tools.track.io import TrackResult
 
 def plot_residuals(path: Path, result: TrackResult) -> None:
     """Two panels over the frames: marker residual (mm) of steps 1–3 and point residual (mm)
-    of steps 2–3; frames with interpolated markers or without a point cloud are shaded."""
+    of steps 2–3; frames with interpolated markers, without a point cloud, or flagged for a
+    residual far above the others are shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -28,12 +29,13 @@ def plot_residuals(path: Path, result: TrackResult) -> None:
         ax.set_ylabel(f"{kind} residual (mm)")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
-    for name, colour in (("frames_markers_interpolated", "orange"), ("frames_without_points", "grey")):
+    for name, colour in (("frames_markers_interpolated", "orange"), ("frames_without_points", "grey"),
+                         ("frames_flagged", "red")):
         flagged = result.flags.get(name, np.zeros(len(frames), bool))
         for frame in frames[flagged]:
             for ax in axes:
                 ax.axvspan(frame - 0.5, frame + 0.5, color=colour, alpha=0.2, lw=0)
-    axes[0].set_title("track: orange = markers interpolated, grey = no point cloud", fontsize=9)
+    axes[0].set_title("track: orange = markers interpolated, grey = no point cloud, red = flagged", fontsize=9)
     axes[1].set_xlabel("frame")
     fig.tight_layout()
     with atomic_path(path) as tmp:

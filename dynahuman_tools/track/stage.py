@@ -6,8 +6,11 @@ step starts only when the previous one is complete):
     step1                     the whole sequence            → track/step1.npz
     step2-<first>-<last>      a batch of frames             → track/step2/<first>-<last>.npz
     step3-<first>-<last>      a chunk (120 frames, 20 overlap) → track/step3/<first>-<last>.npz
+                              (held to step 2's fit by `guard.py`: guard_retries, guard_fallback)
 
-then the chunks are blended and `track/body.npz` and `track/residuals.png` are written.
+then the chunks are blended (and held to step 2's fit again where they overlap), frames
+whose residual stands out are flagged, and `track/body.npz` and `track/residuals.png` are
+written. Smoothing is in physical units from the dataset's fps (in the stage params).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from dynahuman_tools.run import StageReport, run_stage, stage_lock
 from dynahuman_tools.track import evaluate, io, plots
 from dynahuman_tools.track.config import TrackConfig
 from dynahuman_tools.track.fit import Motion
+from dynahuman_tools.track.guard import Residuals, fall_back
 from dynahuman_tools.track.kinematics import FitBody, voxel_subsample
 from dynahuman_tools.track.priors import free_joints
 from dynahuman_tools.track.step1 import fit_step1, key_frame_rows
@@ -102,7 +106,7 @@ def track(
     io.read_markers(markers_path, frames, model.marker_layouts()[config.layout], config)  # fail early
     config_id, model_file = body_config(model)
     params = {"config": config.to_dict(), "body": body, "body_config": config_id,
-              "body_model_path": model_file or None, "frames": frames}
+              "body_model_path": model_file or None, "frames": frames, "fps": dataset.fps}
     units = plan_units(frames, config)
     fn = functools.partial(run_unit, str(dataset.root), params)
     outputs = functools.partial(unit_outputs, str(dataset.root))
@@ -135,6 +139,7 @@ class _Context:
     free: torch.Tensor
     frames: list[int]
     names: list[str]
+    fps: float
 
 
 @functools.lru_cache(maxsize=4)
@@ -150,7 +155,7 @@ def _context(root: str, params: dict) -> _Context:
     fit_body = _fit_body(params["body"], params["body_model_path"], config.layout, config.surface_spacing)
     body = fit_body.body
     return _Context(Dataset.open(root), config, body, fit_body, free_joints(body, config.layout),
-                    list(params["frames"]), body.marker_layouts()[config.layout])
+                    list(params["frames"]), body.marker_layouts()[config.layout], float(params["fps"]))
 
 
 @contextlib.contextmanager
@@ -182,23 +187,35 @@ def _compute_unit(root: str, params: dict, unit: str) -> dict:
     if step == "step1":
         return _run_step1(ctx, track_all)
     rows = np.arange(start, stop)
-    track = _take(track_all, rows)
+    track = track_all.take(rows)
     scans = [io.read_scan(ctx.dataset, ctx.frames[r], ctx.config.points_per_frame, ctx.config.seed) for r in rows]
     step1 = io.read_motion(_step1_path(ctx.dataset), fix=_RERUN)
     shape = torch.from_numpy(step1["shape"])
-    if step == "step2":
-        motion = Motion.from_pose(step1["pose"][rows], step1["transl"][rows])
-        fitted = fit_step2(ctx.fit_body, ctx.free, ctx.config, motion, shape, track, scans)
-    else:
-        motion = _step2_motion(ctx, params).take(rows)
-        fitted = fit_step3(ctx.fit_body, ctx.free, ctx.config, motion, shape, track, scans)
+    path = _unit_path(ctx.dataset, unit)
+    if step == "step3":
+        return _run_step3(ctx, params, rows, track, scans, shape, path)
+    motion = Motion.from_pose(step1["pose"][rows], step1["transl"][rows])
+    fitted = fit_step2(ctx.fit_body, ctx.free, ctx.config, motion, shape, track, scans)
     pose = fitted.pose()
     marker_res, point_res = evaluate.residuals(ctx.body, ctx.config.layout, shape.numpy(), pose,
                                                fitted.transl, track, scans)
-    path = _unit_path(ctx.dataset, unit)
     io.write_motion(path, np.asarray(track.frames), pose, fitted.transl,
                     residual_markers=marker_res, residual_points=point_res)
     return {"marker_mm": _median_mm(marker_res), "points_mm": _median_mm(point_res)}
+
+
+def _run_step3(ctx: _Context, params: dict, rows: np.ndarray, track: io.MarkerTrack,
+               scans: list[io.Scan | None], shape: torch.Tensor, path: Path) -> dict:
+    """One step-3 chunk, held to step 2's residuals; the file records what the guard did."""
+    step2 = _step_arrays(ctx, params, "step2")
+    motion = Motion.from_pose(step2["pose"][rows], step2["transl"][rows])
+    reference = _step2_residuals(step2).take(rows)
+    guarded = fit_step3(ctx.fit_body, ctx.free, ctx.config, motion, shape, track, scans, ctx.fps, reference)
+    io.write_motion(path, np.asarray(track.frames), guarded.motion.pose(), guarded.motion.transl,
+                    residual_markers=guarded.residuals.markers, residual_points=guarded.residuals.points,
+                    guard_retries=guarded.retries, guard_fallback=guarded.fallback)
+    return {"marker_mm": _median_mm(guarded.residuals.markers), "points_mm": _median_mm(guarded.residuals.points),
+            "frames_resolved": int((guarded.retries > 0).sum()), "frames_fallback": int(guarded.fallback.sum())}
 
 
 def _run_step1(ctx: _Context, track: io.MarkerTrack) -> dict:
@@ -218,55 +235,78 @@ def _run_step1(ctx: _Context, track: io.MarkerTrack) -> dict:
 
 
 def finalize(dataset: Dataset, params: dict, units: dict) -> tuple[Path, dict]:
-    """Blend the step-3 chunks, compute the final residuals, write body.npz and the plot."""
+    """Blend the step-3 chunks, hold the blend to step 2's fit, flag outlier frames, write
+    body.npz and the plot."""
     ctx = _context(str(dataset.root), params)
     track = io.read_markers(dataset.root / io.MARKERS_FILE, ctx.frames, ctx.names, ctx.config)
     step1 = io.read_motion(_step1_path(dataset), fix=_RERUN)
     step2 = _step_arrays(ctx, params, "step2")
     chunks = [(name, start, stop) for name, (step, start, stop) in units.items() if step == "step3"]
+    guard_retries = np.zeros(len(ctx.frames), np.int64)
+    fallback = np.zeros(len(ctx.frames), bool)
     motions = []
-    for name, _, _ in chunks:
+    for name, start, stop in chunks:
         arrays = io.read_motion(_unit_path(dataset, name), fix=_RERUN)
         motions.append(Motion.from_pose(arrays["pose"], arrays["transl"]))
+        guard_retries[start:stop] = np.maximum(guard_retries[start:stop], arrays["guard_retries"].astype(np.int64))
+        fallback[start:stop] |= arrays["guard_fallback"] > 0
     blended = blend_chunks(motions, [(a, b) for _, a, b in chunks], len(ctx.frames))
     scans = [io.read_scan(dataset, f, ctx.config.points_per_frame, ctx.config.seed) for f in ctx.frames]
-    pose = blended.pose()
-    marker3, points3 = evaluate.residuals(ctx.body, ctx.config.layout, step1["shape"], pose,
-                                          blended.transl, track, scans)
-    config_id, model_file = body_config(ctx.body)
+    evaluate_rows = functools.partial(_evaluate_rows, ctx.body, ctx.config.layout, step1["shape"], track, scans)
+    # Two chunks that each keep the guard can still breach it where they are blended.
+    final, final_residuals, pinned = fall_back(
+        blended, evaluate_rows(blended, np.arange(len(ctx.frames))),
+        Motion.from_pose(step2["pose"], step2["transl"]), _step2_residuals(step2), evaluate_rows, ctx.config)
+    fallback |= pinned
     residuals = {
         "residual_markers_step1": step1["residual_markers"],
         "residual_markers_step2": step2["residual_markers"],
-        "residual_markers_step3": marker3,
+        "residual_markers_step3": final_residuals.markers,
         "residual_points_step2": step2["residual_points"],
-        "residual_points_step3": points3,
+        "residual_points_step3": final_residuals.points,
     }
     flags = {
         "markers_interpolated": track.interpolated,
         "frames_markers_interpolated": track.frames_interpolated,
         "frames_without_points": np.array([s is None for s in scans]),
+        "frames_step3_resolved": (guard_retries > 0) & ~fallback,
+        "frames_step3_fallback": fallback,
+        "frames_flagged": evaluate.flagged_frames(final_residuals.markers, final_residuals.points, ctx.config),
     }
+    config_id, model_file = body_config(ctx.body)
     result = io.TrackResult(
         body_model=ctx.body.name, body_config=config_id, topology_id=ctx.body.topology_id,
-        layout=ctx.config.layout, shape=step1["shape"], frames=np.asarray(ctx.frames), pose=pose,
-        transl=blended.transl, residuals=residuals, flags=flags, body_model_path=model_file,
+        layout=ctx.config.layout, shape=step1["shape"], frames=np.asarray(ctx.frames), pose=final.pose(),
+        transl=final.transl, residuals=residuals, flags=flags, body_model_path=model_file,
     )
     path = dataset.root / io.BODY_FILE
     io.write_track_result(path, result)
     plots.plot_residuals(dataset.stage_dir(STAGE) / "residuals.png", result)
+    frames = np.asarray(ctx.frames)
     summary = {
         "result": io.BODY_FILE, "plot": f"{STAGE}/residuals.png", "frames": len(ctx.frames),
         "chunks": len(chunks),
         "frames_markers_interpolated": int(flags["frames_markers_interpolated"].sum()),
         "frames_without_points": int(flags["frames_without_points"].sum()),
         **{f"median_{k[len('residual_'):]}_mm": _median_mm(v) for k, v in residuals.items()},
+        # Frame numbers, not counts: what `dyna info` and `--overlay-frames flagged` show.
+        "step3_resolved": [int(f) for f in frames[flags["frames_step3_resolved"]]],
+        "step3_fallback": [int(f) for f in frames[flags["frames_step3_fallback"]]],
+        "flagged": [int(f) for f in frames[flags["frames_flagged"]]],
     }
     return path, summary
 
 
-def _step2_motion(ctx: _Context, params: dict) -> Motion:
-    arrays = _step_arrays(ctx, params, "step2")
-    return Motion.from_pose(arrays["pose"], arrays["transl"])
+def _evaluate_rows(body: BodyModel, layout: str, shape: np.ndarray, track: io.MarkerTrack,
+                   scans: list[io.Scan | None], motion: Motion, rows: np.ndarray) -> Residuals:
+    """The residuals of `motion` (all frames) at `rows` (what `guard.fall_back` evaluates)."""
+    part = motion.take(rows)
+    return Residuals.of(*evaluate.residuals(body, layout, shape, part.pose(), part.transl, track.take(rows),
+                                            [scans[r] for r in rows]))
+
+
+def _step2_residuals(arrays: dict[str, np.ndarray]) -> Residuals:
+    return Residuals.of(arrays["residual_markers"], arrays.get("residual_points"))
 
 
 def _step_arrays(ctx: _Context, params: dict, step: str) -> dict[str, np.ndarray]:
@@ -274,11 +314,6 @@ def _step_arrays(ctx: _Context, params: dict, step: str) -> dict[str, np.ndarray
     parts = [io.read_motion(_unit_path(ctx.dataset, name), fix=_RERUN)
              for name, (s, _, _) in plan_units(ctx.frames, ctx.config).items() if s == step]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
-def _take(track: io.MarkerTrack, rows: np.ndarray) -> io.MarkerTrack:
-    return io.MarkerTrack(track.frames[rows], track.positions[rows], track.confidence[rows],
-                          track.interpolated[rows])
 
 
 def _step1_path(dataset: Dataset) -> Path:

@@ -16,11 +16,18 @@ import torch
 from torch import Tensor
 
 from dynahuman_tools.track import init
-from dynahuman_tools.track.config import TrackConfig
-from dynahuman_tools.track.fit import BodyFit, Motion, Observations
+from dynahuman_tools.track.config import TUNED_FPS, TrackConfig
+from dynahuman_tools.track.fit import BodyFit, Motion, Observations, Smoothing
 from dynahuman_tools.track.io import MarkerTrack, Scan
 from dynahuman_tools.track.kinematics import FitBody
 from dynahuman_tools.track.losses import ScanCorrespondences
+
+# Step 1 couples frames in frame units, as tuned at 30 fps whatever the capture's rate, and
+# quadratically: a coarse fit from the rest pose needs that coupling to carry good frames
+# over ambiguous ones, and step 2 undoes what it over-smooths. In physical units, at 10 fps
+# (81× less coupling), step 2 ended at 31–34 mm MPJPE instead of 17–20 mm on issue 18's
+# fast swing (3 seeds).
+STEP1_SMOOTHING = Smoothing(TUNED_FPS, robust=False)
 
 
 @dataclass
@@ -55,7 +62,7 @@ def fit_step1(fit_body: FitBody, free: Tensor, config: TrackConfig, track: Marke
     shape = fit_body.body.default_shape().detach()
     motion = initial_motion(fit_body, track, names, shape)
     obs = Observations(torch.from_numpy(track.positions), torch.from_numpy(track.confidence))
-    fit = BodyFit(fit_body, free, config, motion, shape, obs, temporal=True)
+    fit = BodyFit(fit_body, free, config, motion, shape, obs, smoothing=STEP1_SMOOTHING)
     torso = torch.tensor([float(n in init.TORSO_MARKERS) for n in names])
     fit.solve(config.step1_global_iterations, optimize_shape=True, optimize_pose=False,
               marker_scale=1.0, marker_mask=torso)
@@ -69,7 +76,7 @@ def fit_step1(fit_body: FitBody, free: Tensor, config: TrackConfig, track: Marke
     shape = fit.bounded_shape().detach()[0]
     if key_scans and config.shape_points_frames > 0:
         shape = refine_shape(fit_body, free, config, fit.motion(), shape, track, key_scans)
-        fit = BodyFit(fit_body, free, config, fit.motion(), shape, obs, temporal=True)
+        fit = BodyFit(fit_body, free, config, fit.motion(), shape, obs, smoothing=STEP1_SMOOTHING)
         terms = fit.solve(config.shape_points_iterations)
     return Step1Result(fit.motion(), shape, terms)
 
@@ -80,7 +87,7 @@ def refine_shape(fit_body: FitBody, free: Tensor, config: TrackConfig, motion: M
     rows = np.array(sorted(key_scans))
     obs = Observations(torch.from_numpy(track.positions[rows]), torch.from_numpy(track.confidence[rows]),
                        ScanCorrespondences([key_scans[r] for r in rows], config.max_point_distance))
-    fit = BodyFit(fit_body, free, config, motion.take(rows), shape, obs, temporal=False)
+    fit = BodyFit(fit_body, free, config, motion.take(rows), shape, obs, smoothing=None)
     rounds = 2
     for _ in range(rounds):
         fit.update_correspondences()

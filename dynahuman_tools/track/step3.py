@@ -4,6 +4,7 @@ The sequence is cut into chunks of `chunk_frames` frames overlapping by at least
 `chunk_overlap` (evenly spread; one chunk if the sequence is shorter). Each chunk is
 fitted on its own (a stage unit), then the chunks are blended with linear ramps across
 each overlap, so the result has no jump where one chunk hands over to the next.
+Each chunk is held to step 2's fit per frame by `guard.keep_step2_fit`.
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ import math
 import numpy as np
 from torch import Tensor
 
+from dynahuman_tools.track import evaluate
 from dynahuman_tools.track.config import TrackConfig
-from dynahuman_tools.track.fit import Motion, nearest_rotation
+from dynahuman_tools.track.fit import Motion, Smoothing, nearest_rotation
+from dynahuman_tools.track.guard import GuardedMotion, Residuals, keep_step2_fit
 from dynahuman_tools.track.io import MarkerTrack, Scan
 from dynahuman_tools.track.kinematics import FitBody
 from dynahuman_tools.track.step2 import refine
@@ -63,7 +66,24 @@ def blend_chunks(chunks: list[Motion], ranges: list[tuple[int, int]], num_frames
 
 
 def fit_step3(fit_body: FitBody, free: Tensor, config: TrackConfig, motion: Motion, shape: Tensor,
-              track: MarkerTrack, scans: list[Scan | None]) -> Motion:
-    """Smooth one chunk (rows of `motion`, `track`, `scans`) with the temporal terms on."""
-    return refine(fit_body, free, config, motion, shape, track, scans, temporal=True,
-                  rounds=config.step3_rounds, iterations=config.step3_iterations)
+              track: MarkerTrack, scans: list[Scan | None], fps: float,
+              reference: Residuals | None = None) -> GuardedMotion:
+    """Smooth one chunk (rows of the step-2 `motion`, `track`, `scans`, captured at `fps` Hz)
+    with the temporal terms on, then hold every frame to its step-2 residuals `reference`
+    (computed from `motion` when not given)."""
+    shape_np = shape.detach().numpy()
+
+    def solve(rows: np.ndarray, start: Motion, relax: np.ndarray | None, hold: np.ndarray | None) -> Motion:
+        return refine(fit_body, free, config, start, shape, track.take(rows), [scans[r] for r in rows],
+                      smoothing=Smoothing(fps, relax), rounds=config.step3_rounds,
+                      iterations=config.step3_iterations, hold=hold)
+
+    def residuals(fitted: Motion, rows: np.ndarray) -> Residuals:
+        part = fitted.take(rows)
+        return Residuals.of(*evaluate.residuals(fit_body.body, config.layout, shape_np, part.pose(), part.transl,
+                                                track.take(rows), [scans[r] for r in rows]))
+
+    everything = np.arange(len(motion.transl))
+    reference = residuals(motion, everything) if reference is None else reference
+    smoothed = solve(everything, motion, None, None)
+    return keep_step2_fit(motion, smoothed, reference, solve, residuals, config)
