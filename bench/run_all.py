@@ -117,8 +117,9 @@ def _markdown(results: dict) -> str:
 
 
 # Sizes `make bench` runs at where a benchmark's own defaults would take much longer: the
-# DTG quality comparison trains two models (2 min each), the chain repeats `dyna run` twice.
-ARGS = {"dtg": ["--minutes", "2"], "chain": ["--repeats", "2"]}
+# DTG quality comparison trains two models (2 min each), the chain repeats `dyna run` twice,
+# the tracker's fast-motion captures run at 15 and 30 fps only (all five rates: ~40 min).
+ARGS = {"dtg": ["--minutes", "2"], "chain": ["--repeats", "2"], "track": ["--fast", "15,30"]}
 
 
 def main(argv: list[str] | None = None) -> dict:
