@@ -61,11 +61,13 @@ class DemoSizes:
     eval_frame_step: int = 6
 
 
+# The test preset's training is bound by steps, not time (minutes are only a cap): on a loaded
+# machine 12 s of DTG training ended before any step, and the demo's "ours" came out static.
 SIZES = {
     "demo": DemoSizes(),
     "test": DemoSizes(capture="test", still_frames=3, reference_frames=8, reference_cameras=4,
                       texture_resolution=128, ggd_resolution=64, ggd_steps=12, static_steps=8,
-                      ggd_image_scale=1.0, dtg_resolution=64, dtg_window=4, dtg_minutes=0.2,
+                      ggd_image_scale=1.0, dtg_resolution=64, dtg_window=4, dtg_minutes=3.0,
                       dtg_steps=12, sample_steps=3, eval_frame_step=2),
 }
 
