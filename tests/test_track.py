@@ -602,3 +602,39 @@ def test_flagged_frames_stand_out_and_pass_the_floor():
     flagged = flagged_frames(markers, points, TrackConfig())
     assert list(np.flatnonzero(flagged)) == [7, 33]
     assert not flagged_frames(np.full(5, 0.02), np.full(5, np.nan), TrackConfig()).any()
+
+
+def _mean_vertex_error_mm(body, motion, shape, gt_vertices):
+    """[F] mean vertex distance (mm) of each frame of `motion` against the GT vertices."""
+    with torch.no_grad():
+        out = body(torch.tensor(motion.pose(), dtype=torch.float32), torch.as_tensor(shape)[None],
+                   torch.tensor(motion.transl, dtype=torch.float32))
+    return np.linalg.norm(out.vertices.numpy() - gt_vertices, axis=-1).mean(1) * 1000
+
+
+def test_step2_restarts_a_frame_stuck_with_a_flipped_arm(anny_body, fit_body):
+    # Issue 18's fast swing at 15 fps; step 1 is near the truth except in frame 4, where the
+    # left arm is twisted 150° and the forearm bent backwards (what step 1 left at the swing's
+    # extremes). A per-frame fit from there stays stuck; restarted (wide robust scales, the
+    # neighbours' poses) it comes back to the others' accuracy (6–11 mm).
+    from dynahuman_tools.track.synthetic import clip_sequence, swing_clip
+
+    seq = clip_sequence(anny_body, swing_clip(8, 15.0), marker_noise=0.005, points=1000, seed=2)
+    config = TrackConfig()
+    track = fill_missing_markers(seq.frames, seq.markers[..., :3], seq.markers[..., 3], config)
+    pose = seq.pose + np.random.default_rng(0).normal(0.0, 0.05, seq.pose.shape)
+    names, bad = anny_body.joint_names, 4
+    for joint, rotvec in (("upperarm01.L", [0.0, 0.0, 2.6]), ("lowerarm01.L", [0.0, 0.0, -1.5])):
+        j = names.index(joint)
+        pose[bad, j] = (Rotation.from_rotvec(rotvec) * Rotation.from_rotvec(pose[bad, j])).as_rotvec()
+    start = Motion.from_pose(pose, seq.transl)
+    free, shape = free_joints(anny_body, LAYOUT), torch.as_tensor(seq.shape)
+
+    stuck = fit_step2(fit_body, free, TrackConfig(restart_passes=0), start, shape, track, seq.scans)
+    restarted = fit_step2(fit_body, free, config, start, shape, track, seq.scans)
+    stuck_error = _mean_vertex_error_mm(anny_body, stuck, seq.shape, seq.vertices)
+    error = _mean_vertex_error_mm(anny_body, restarted, seq.shape, seq.vertices)
+    assert stuck_error[bad] > 35.0, stuck_error
+    assert error[bad] < 20.0, error
+    others = np.arange(len(error)) != bad
+    assert np.allclose(error[others], stuck_error[others], atol=1.0)  # good frames are left alone

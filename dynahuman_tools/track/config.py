@@ -56,6 +56,14 @@ class TrackConfig:
         max_point_distance: correspondences farther than this (m) are dropped.
         step2_rounds / step2_iterations: correspondence updates × L-BFGS iterations each.
         step2_batch: frames per step-2 unit (solved together, independently per frame).
+        restart_ratio / restart_margin / restart_passes: a step-2 frame whose mean marker
+        distance exceeds both restart_ratio × and restart_margin (m) + its better neighbour's
+        is re-solved from its neighbours' poses, keeping the lower objective; restart_passes
+        rounds (0: off). Issue 18's fast swings left 41–50 mm frames between 10–15 mm ones.
+        restart_far / restart_wide_iterations: such a frame, and one with a marker farther
+        than restart_far (m), is also re-solved from where it is with step 1's wide robust
+        scales, restart_wide_iterations each (at 30 fps an arm stayed flipped over 20 frames,
+        wrists 20 cm off, without standing out from its neighbours).
         step3_rounds / step3_iterations: the same for step 3.
         chunk_frames / chunk_overlap: step-3 chunks and their overlap (frames).
     The step-3 guard (step 3 must keep step 2's fit, `guard.py`)
@@ -99,6 +107,11 @@ class TrackConfig:
     step2_rounds: int = 3
     step2_iterations: int = 15
     step2_batch: int = 60
+    restart_ratio: float = 1.3
+    restart_margin: float = 0.003
+    restart_passes: int = 8
+    restart_far: float = 0.1
+    restart_wide_iterations: int = 50
     step3_rounds: int = 2
     step3_iterations: int = 15
     chunk_frames: int = 120

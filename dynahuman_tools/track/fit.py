@@ -148,25 +148,48 @@ class BodyFit:
         return Motion(nearest_rotation(root), local, transl)
 
     # ---- objective --------------------------------------------------------------------------
-    def objective(self, *, optimize_shape: bool, marker_scale: float, use_points: bool,
-                  marker_mask: Tensor | None = None, smooth: bool = True) -> tuple[Tensor, dict[str, float]]:
+    def frame_terms(self, *, optimize_shape: bool, marker_scale: float, use_points: bool,
+                    marker_mask: Tensor | None = None) -> tuple[dict[str, Tensor], Tensor, Tensor]:
+        """The per-frame terms ({name: [B]}), the posed joints [B, J, 3] and root rotations [B, 3, 3]."""
         cfg = self.config
         rest = self.rest(optimize_shape)
         rotations = self.rotations()
         joints, transforms = self.fit_body.transforms(rotations, rest, self.transl)
         markers = self.fit_body.markers(transforms, rest)
         confidence = self.obs.confidence if marker_mask is None else self.obs.confidence * marker_mask
-        parts = {"markers": losses.marker_term(markers, self.obs.markers, confidence, marker_scale).mean()}
-        parts["pose_prior"] = cfg.pose_prior * priors.pose_prior(self.local).mean()
-        parts["joint_limit"] = cfg.joint_limit_weight * priors.joint_limit(self.local, cfg.joint_limit).mean()
-        if optimize_shape:
-            parts["shape_prior"] = cfg.shape_prior * priors.shape_prior(self.shape, self.default_shape)
-        if self.smoothing is not None and smooth:
-            parts.update(self.temporal_terms(joints, rotations[:, 0]))
+        parts = {"markers": losses.marker_term(markers, self.obs.markers, confidence, marker_scale)}
+        parts["pose_prior"] = cfg.pose_prior * priors.pose_prior(self.local)
+        parts["joint_limit"] = cfg.joint_limit_weight * priors.joint_limit(self.local, cfg.joint_limit)
         if use_points and self.obs.scans is not None:
             points, normals = self.fit_body.surface(transforms, rest)
             to_scan, to_body = self.obs.scans.terms(points, normals, cfg.point_scale)
-            parts["points"] = cfg.points_weight * (to_scan + to_body).mean()
+            parts["points"] = cfg.points_weight * (to_scan + to_body)
+        return parts, joints, rotations[:, 0]
+
+    def frame_objective(self, *, use_points: bool) -> np.ndarray:
+        """[B] each frame's objective without the temporal terms (at the final marker scale):
+        what decides between two fits of the same frame."""
+        with torch.no_grad():
+            parts, _, _ = self.frame_terms(optimize_shape=False, marker_scale=self.config.marker_scale,
+                                           use_points=use_points)
+            return sum(parts.values()).double().numpy()
+
+    def marker_distances(self) -> np.ndarray:
+        """[B, K] distances (m) of the body's markers to the observed ones."""
+        with torch.no_grad():
+            rest = self.rest(False)
+            _, transforms = self.fit_body.transforms(self.rotations(), rest, self.transl)
+            return (self.fit_body.markers(transforms, rest) - self.obs.markers).norm(dim=-1).double().numpy()
+
+    def objective(self, *, optimize_shape: bool, marker_scale: float, use_points: bool,
+                  marker_mask: Tensor | None = None, smooth: bool = True) -> tuple[Tensor, dict[str, float]]:
+        per_frame, joints, root = self.frame_terms(optimize_shape=optimize_shape, marker_scale=marker_scale,
+                                                   use_points=use_points, marker_mask=marker_mask)
+        parts = {name: value.mean() for name, value in per_frame.items()}
+        if optimize_shape:
+            parts["shape_prior"] = self.config.shape_prior * priors.shape_prior(self.shape, self.default_shape)
+        if self.smoothing is not None and smooth:
+            parts.update(self.temporal_terms(joints, root))
         total = sum(parts.values())
         return total, {k: float(v.detach()) for k, v in parts.items()}
 
