@@ -55,14 +55,15 @@ class DemoSizes:
     dtg_resolution: int = 128  # the GGD's: the residual it decodes is the DTG's own, texel for texel
     dtg_patch: int = 4  # the UNet at 32², like the 32² DTG this replaced (0.61 vs 0.49 s a step)
     dtg_window: int = 16
-    dtg_minutes: float = 2.0
-    dtg_steps: int = 100000
+    dtg_minutes: float = 8.0  # a cap only: training is bound by steps, see SIZES
+    dtg_steps: int = 180  # ~2 min on 2 quiet cores
     sample_steps: int = 20
     eval_frame_step: int = 6
 
 
-# The test preset's training is bound by steps, not time (minutes are only a cap): on a loaded
-# machine 12 s of DTG training ended before any step, and the demo's "ours" came out static.
+# DTG training is bound by steps, not time (minutes are only a cap), so a loaded machine gets
+# the same model, only later: bound by 2 minutes, a demo on a busy machine trained 13 steps
+# instead of 176 and its "ours" came out static (and 12 s at the test preset, no step at all).
 SIZES = {
     "demo": DemoSizes(),
     "test": DemoSizes(capture="test", still_frames=3, reference_frames=8, reference_cameras=4,
